@@ -1,0 +1,219 @@
+"""The carrier catalogue: one YAML file per carrier type in ``carrier_types/``.
+
+A type's geometry is a list of axis-aligned boxes in the carrier model frame
+(x into the carrier from the front face, y left, z up, millimetres), enough to
+render it and to place depth reference regions on its front face. Adding a
+type is adding one file; see docs/carrier-types.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from appliance.errors import CatalogueError
+from appliance.geometry import face_landmarks_model
+from appliance.yamlio import read_located, validate_located
+
+log = logging.getLogger(__name__)
+
+DEFAULT_CATALOGUE_DIR = Path(__file__).resolve().parent.parent / "carrier_types"
+
+PartKind = Literal["board", "block", "foot", "post", "rim", "wall", "panel", "mesh", "lid"]
+SurfaceKind = Literal["wood", "plastic", "metal", "galvanised"]
+
+# How far (mm) the union of front parts may miss the catalogue's face outline.
+FACE_OUTLINE_TOLERANCE_MM = 1.0
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Face(_Strict):
+    width_mm: float = Field(gt=0, le=5000, description="Front face width (y extent), mm.")
+    height_mm: float = Field(gt=0, le=5000, description="Front face height (z extent from the floor), mm.")
+
+
+class Material(_Strict):
+    surface: SurfaceKind = Field(description="Surface family; the renderer ages, soils or paints it.")
+    colours_rgb: list[tuple[int, int, int]] = Field(
+        min_length=1, description="Base colour variants, 0..255 RGB; one is drawn per rendered carrier.")
+    dark_fraction: float = Field(0.0, ge=0, le=1, description="Share of carriers in a very dark variant (stereo dropouts).")
+
+
+class MeshSpec(_Strict):
+    pitch_mm: float = Field(gt=1, description="Wire spacing of the see-through mesh, mm.")
+    wire_mm: float = Field(gt=0, description="Wire diameter, mm.")
+
+
+class Part(_Strict):
+    name: str = Field(min_length=1, description="Unique name within the type.")
+    kind: PartKind = Field(description="What the box is: board, block, foot, post, rim, wall, panel, mesh, lid.")
+    min_mm: tuple[float, float, float] = Field(description="Box corner with the smallest x, y, z (model frame), mm.")
+    max_mm: tuple[float, float, float] = Field(description="Box corner with the largest x, y, z (model frame), mm.")
+    material: str = Field(description="Key into this type's `materials`.")
+    mesh: MeshSpec | None = Field(None, description="For kind `mesh`: wire spacing and diameter (see-through).")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Part:
+        if any(lo >= hi for lo, hi in zip(self.min_mm, self.max_mm)):
+            raise ValueError(f"min_mm {list(self.min_mm)} must be below max_mm {list(self.max_mm)} on every axis")
+        if self.kind == "mesh" and self.mesh is None:
+            raise ValueError("a part of kind mesh needs `mesh: {pitch_mm, wire_mm}`")
+        return self
+
+
+class FaceRegion(_Strict):
+    """A rectangle on the front face plane (x = 0): y from left edge, z from the floor."""
+
+    name: str
+    y_min_mm: float
+    y_max_mm: float
+    z_min_mm: float
+    z_max_mm: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> FaceRegion:
+        if self.y_min_mm >= self.y_max_mm or self.z_min_mm >= self.z_max_mm:
+            raise ValueError("region needs y_min_mm < y_max_mm and z_min_mm < z_max_mm")
+        return self
+
+    def centre(self) -> tuple[float, float]:
+        return (self.y_min_mm + self.y_max_mm) / 2.0, (self.z_min_mm + self.z_max_mm) / 2.0
+
+
+class ToleranceOverride(_Strict):
+    depth_pct: float | None = Field(None, gt=0, le=10, description="Allowed |depth error| in % of true depth.")
+    offset_pct: float | None = Field(None, gt=0, le=10, description="Allowed |offset error| in % of true depth.")
+    yaw_deg: float | None = Field(None, gt=0, le=10, description="Allowed |yaw error| in degrees.")
+
+
+class CarrierType(_Strict):
+    code: int = Field(ge=1, le=65535, description="The uint16 the PLC sends as `carrier_type`.")
+    name: str = Field(pattern=r"^[a-z][a-z0-9_]*$", description="Identifier used in datasets and configuration.")
+    description: str = ""
+    face: Face
+    length_mm: float = Field(gt=0, le=5000, description="Depth of the carrier along its x axis, mm.")
+    materials: dict[str, Material] = Field(min_length=1)
+    parts: list[Part] = Field(min_length=1)
+    pockets: list[FaceRegion] = Field(default_factory=list, description="Fork pockets / openings in the face.")
+    reference_regions: list[FaceRegion] = Field(
+        min_length=2, description="Solid areas of the front face for depth reference regions (study's method).")
+    see_through: bool = Field(False, description="Front is mostly open (mesh): depth behind it is normal.")
+    tolerance: ToleranceOverride = Field(default_factory=ToleranceOverride)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CarrierType:
+        names = [p.name for p in self.parts]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"part names must be unique, repeated: {dup}")
+        for p in self.parts:
+            if p.material not in self.materials:
+                raise ValueError(f"part {p.name!r} uses material {p.material!r}, not one of {sorted(self.materials)}")
+        hw, h, L = self.face.width_mm / 2, self.face.height_mm, self.length_mm
+        tol = FACE_OUTLINE_TOLERANCE_MM
+        for p in self.parts:
+            (x0, y0, z0), (x1, y1, z1) = p.min_mm, p.max_mm
+            if x0 < -tol or x1 > L + tol or y0 < -hw - tol or y1 > hw + tol or z0 < -tol or z1 > h + 1000 + tol:
+                raise ValueError(f"part {p.name!r} lies outside the carrier (x 0..{L}, y ±{hw})")
+        front = [p for p in self.parts if abs(p.min_mm[0]) <= tol]
+        if not front:
+            raise ValueError("no part touches the front face plane x = 0")
+        ys = [p.min_mm[1] for p in front] + [p.max_mm[1] for p in front]
+        zs = [p.min_mm[2] for p in front] + [p.max_mm[2] for p in front]
+        outline = (min(ys), max(ys), min(zs), max(zs))
+        want = (-hw, hw, 0.0, h)
+        if any(abs(a - b) > tol for a, b in zip(outline, want)):
+            raise ValueError(
+                f"front parts span y {outline[0]:.1f}..{outline[1]:.1f}, z {outline[2]:.1f}..{outline[3]:.1f} "
+                f"but the face is y {-hw:.1f}..{hw:.1f}, z 0..{h:.1f}")
+        for r in self.reference_regions + self.pockets:
+            if r.y_min_mm < -hw - tol or r.y_max_mm > hw + tol or r.z_min_mm < -tol or r.z_max_mm > h + tol:
+                raise ValueError(f"face region {r.name!r} lies outside the face")
+        return self
+
+    def landmarks_model(self) -> np.ndarray:
+        """Model points (4, 3) of the face corners, order TL, TR, BR, BL."""
+        return face_landmarks_model(self.face.width_mm, self.face.height_mm)
+
+    def front_parts(self) -> list[Part]:
+        return [p for p in self.parts if abs(p.min_mm[0]) <= FACE_OUTLINE_TOLERANCE_MM]
+
+
+@dataclass(frozen=True)
+class Catalogue:
+    """All carrier types, by code and by name."""
+
+    types: tuple[CarrierType, ...]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_by_code", {t.code: t for t in self.types})
+        object.__setattr__(self, "_by_name", {t.name: t for t in self.types})
+
+    def by_code(self, code: int) -> CarrierType | None:
+        return self._by_code.get(code)  # type: ignore[attr-defined]
+
+    def by_name(self, name: str) -> CarrierType | None:
+        return self._by_name.get(name)  # type: ignore[attr-defined]
+
+    def get(self, name: str) -> CarrierType:
+        t = self.by_name(name)
+        if t is None:
+            raise CatalogueError(f"carrier type {name!r} is not in the catalogue {self.source} "
+                                 f"(known: {', '.join(self.names())})")
+        return t
+
+    def names(self) -> list[str]:
+        return [t.name for t in self.types]
+
+    def __iter__(self):
+        return iter(self.types)
+
+    def __len__(self) -> int:
+        return len(self.types)
+
+
+def load_carrier_type(path: Path) -> CarrierType:
+    doc = read_located(path)
+    return validate_located(CarrierType, doc, "carrier type", CatalogueError)
+
+
+def load_catalogue(directory: Path | str | None = None) -> Catalogue:
+    """Load every ``*.yaml`` in ``directory``; all problems of all files are reported together."""
+    directory = Path(directory) if directory is not None else DEFAULT_CATALOGUE_DIR
+    if not directory.is_dir():
+        raise CatalogueError(f"{directory}: carrier catalogue folder does not exist")
+    files = sorted(directory.glob("*.yaml")) + sorted(directory.glob("*.yml"))
+    if not files:
+        raise CatalogueError(f"{directory}: no carrier type files (*.yaml) found")
+    types: list[CarrierType] = []
+    problems: list[str] = []
+    first_file: dict[tuple[str, object], Path] = {}
+    for path in files:
+        try:
+            ct = load_carrier_type(path)
+        except CatalogueError as exc:
+            problems.extend(exc.problems if len(exc.problems) > 1 or exc.problems[0] != str(exc) else [str(exc)])
+            continue
+        clash = False
+        for key, value in (("code", ct.code), ("name", ct.name)):
+            other = first_file.get((key, value))
+            if other is not None:
+                problems.append(f"{path}: {key}: {value!r} is already used by {other}")
+                clash = True
+        if clash:
+            continue
+        first_file[("code", ct.code)] = path
+        first_file[("name", ct.name)] = path
+        types.append(ct)
+    if problems:
+        raise CatalogueError(f"carrier catalogue {directory} has problems:\n  " + "\n  ".join(problems), problems)
+    return Catalogue(tuple(sorted(types, key=lambda t: t.code)), str(directory))

@@ -1,0 +1,1 @@
+"""PLC exchange: fields, the protocol-neutral handshake, and the link contract."""

@@ -1,0 +1,1 @@
+"""In-tree plugins; see appliance/registry.py."""
