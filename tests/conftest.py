@@ -24,7 +24,14 @@ def no_leaked_threads():
     assert not leaked, f"test leaked threads: {[t.name for t in leaked]}"
 
 
-@pytest.fixture(autouse=True)
+def pytest_collection_modifyitems(items):
+    # Async tests (run by pytest-asyncio in auto mode) also get the task-leak check.
+    for item in items:
+        if asyncio.iscoroutinefunction(getattr(item, "function", None)):
+            item.fixturenames.append("no_leaked_tasks")
+
+
+@pytest.fixture
 async def no_leaked_tasks():
     yield
     loop = asyncio.get_running_loop()
