@@ -174,7 +174,12 @@ class CameraIntrinsics:
 
 
 def carrier_to_vehicle(pose: Pose) -> RigidTransform:
-    """Carrier model frame -> vehicle frame for a carrier standing on the floor."""
+    """Carrier model frame -> vehicle frame for a carrier standing on the floor.
+
+    Sign check (spec: yaw counter-clockwise seen from above): with yaw > 0 the
+    carrier's x axis turns towards +y, so the *left* end of the front face
+    (model y = +w/2) comes *nearer* to the vehicle and the right end goes farther.
+    """
     return RigidTransform(rot_z(math.radians(pose.yaw_deg)), np.array([pose.depth_mm, pose.offset_mm, 0.0]))
 
 
