@@ -1,0 +1,39 @@
+"""The contract every landmark detector plugin fills in.
+
+A detector finds the four front-face corners (TL, TR, BR, BL) of one carrier
+in a frame, given the request: the carrier type and the expected pose, from
+which it derives its own region of interest. It returns full-image pixel
+coordinates with a confidence per landmark; pose estimation and validity come
+after it and do not care how the landmarks were found.
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+from typing import Any, ClassVar
+
+from appliance.catalogue import CarrierType
+from appliance.domain import Landmarks, Pose, RGBDFrame
+from appliance.geometry import RigidTransform
+
+
+class LandmarkDetector(abc.ABC):
+    key: ClassVar[str]
+
+    def __init__(self, options: Any) -> None:
+        self.options = options
+
+    def load(self) -> None:
+        """Load and warm up the model (blocking). Raises ModelError with a clear message."""
+
+    async def open(self) -> None:
+        await asyncio.to_thread(self.load)
+
+    async def close(self) -> None:
+        """Release the model; safe to call twice."""
+
+    @abc.abstractmethod
+    def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
+               vehicle_from_camera: RigidTransform) -> Landmarks:
+        """Blocking; landmarks in full-image pixels (u, v), order TL, TR, BR, BL."""
