@@ -1,0 +1,189 @@
+"""Diagnostics: statistics, Prometheus text, the HTTP status endpoint over loopback, the image ring."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from appliance.catalogue import load_catalogue
+from appliance.config import EnvelopeSettings, MountingSettings
+from appliance.diagnostics import metrics
+from appliance.diagnostics.http import StatusServer
+from appliance.diagnostics.images import AnnotatedImageRing, ImageJob, annotate, region_of_interest
+from appliance.diagnostics.stats import ServiceStats
+from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
+from appliance.geometry import CameraIntrinsics, project_landmarks
+
+INTR = CameraIntrinsics(640, 480, 385.0, 385.0, 319.5, 239.5)
+MOUNT = MountingSettings().vehicle_from_camera()
+
+
+def _frame() -> RGBDFrame:
+    rng = np.random.default_rng(0)
+    color = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    depth = np.full((480, 640), 2000, np.uint16)
+    depth[:10] = 0
+    return RGBDFrame(color, depth, INTR, 1.0, timestamp_s=1.0)
+
+
+def _result(code=ResultCode.OK, pose=Pose(1500.0, 20.0, 1.0), processing_ms=8.0):
+    carrier = load_catalogue().by_code(1) or next(iter(load_catalogue()))
+    px = project_landmarks(pose, carrier.face.width_mm, carrier.face.height_mm, MOUNT.inverse(), INTR)
+    return carrier, DetectionResult(code, pose if code is ResultCode.OK else None, 0.9,
+                                    Landmarks(px, np.full(4, 0.9)), processing_ms=processing_ms,
+                                    frame_age_ms=3.0, stage_ms={"landmarks": 5.0, "pose": 2.0})
+
+
+def test_stats_count_codes_and_give_percentiles():
+    stats = ServiceStats(last_results=3)
+    req = DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=7)
+    for i in range(10):
+        stats.record(req, _result(processing_ms=float(i + 1))[1])
+    stats.record(req, DetectionResult(ResultCode.BAD_REQUEST, detail="nan"))
+    assert stats.requests_total == 11
+    assert stats.results_by_code["OK"] == 10 and stats.results_by_code["BAD_REQUEST"] == 1
+    assert len(stats.last_results) == 3 and stats.last_results[-1].code == "BAD_REQUEST"
+    pct = stats.latency_percentiles()
+    assert pct["window"] == 10  # the frame-less answer does not count as a latency
+    assert pct["p50_ms"] == pytest.approx(5.5) and pct["max_ms"] == 10.0
+    assert pct["stages"]["landmarks"]["p50_ms"] == 5.0
+
+
+def test_metrics_text_is_prometheus_exposition():
+    stats = ServiceStats()
+    req = DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=1)
+    stats.record(req, _result(processing_ms=9.0)[1])
+    stats.record(req, _result(processing_ms=31.0)[1])
+    text = metrics.render(stats, {"ready": True, "plc": {"plugin": "modbus", "connected": True},
+                                  "camera": {"plugin": "synthetic", "streaming": True, "frames": 5, "faults": 0}})
+    lines = text.splitlines()
+    assert "carrier_appliance_ready 1" in lines
+    assert 'carrier_appliance_plc_connected{plugin="modbus"} 1' in lines
+    assert 'carrier_appliance_results_total{code="OK"} 2' in lines
+    assert 'carrier_appliance_processing_ms_bucket{le="10"} 1' in lines
+    assert 'carrier_appliance_processing_ms_bucket{le="40"} 2' in lines
+    assert 'carrier_appliance_processing_ms_bucket{le="+Inf"} 2' in lines
+    assert "carrier_appliance_processing_ms_count 2" in lines
+    for line in lines:  # every sample line is "name{labels} number"
+        if not line.startswith("#"):
+            name, value = line.rsplit(" ", 1)
+            float(value)
+
+
+async def _get(port: int, path: str, method: str = "GET") -> tuple[int, bytes]:
+    reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port), 5)
+    writer.write(f"{method} {path} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
+    await writer.drain()
+    data = await asyncio.wait_for(reader.read(), 5)
+    writer.close()
+    await writer.wait_closed()
+    head, _, body = data.partition(b"\r\n\r\n")
+    return int(head.split()[1]), body
+
+
+async def test_status_endpoint_serves_status_metrics_images_and_is_read_only(tmp_path):
+    stats = ServiceStats()
+    stats.record(DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=3), _result()[1])
+    ring = AnnotatedImageRing(tmp_path / "img", keep_last=5)
+    ring.open()
+    (tmp_path / "img" / "00000001-r00003-ok.jpg").write_bytes(b"\xff\xd8jpeg")
+    ring.open()  # picks up what is there
+    status = {"state": "ready", "ready": True, "plc": {"plugin": "modbus", "connected": False},
+              "camera": {"plugin": "synthetic", "streaming": True, "frames": 1, "faults": 0}}
+    server = StatusServer("127.0.0.1", 0, lambda: dict(status, last_results=[r.to_json() for r in stats.last_results]),
+                          stats, metrics_enabled=True, images=ring)
+    await server.open()
+    try:
+        port = server.bound_port
+        code, body = await _get(port, "/status")
+        assert code == 200
+        doc = json.loads(body)
+        assert doc["state"] == "ready" and doc["last_results"][0]["request_id"] == 3
+        code, body = await _get(port, "/metrics")
+        assert code == 200 and b"carrier_appliance_requests_total 1" in body
+        code, body = await _get(port, "/images/latest.jpg")
+        assert code == 200 and body == b"\xff\xd8jpeg"
+        assert (await _get(port, "/images/../../etc/passwd"))[0] == 404
+        assert (await _get(port, "/nothing"))[0] == 404
+        assert (await _get(port, "/status", "POST"))[0] == 405
+        code, body = await _get(port, "/status", "HEAD")
+        assert code == 200 and body == b""
+        # garbage and a silent client do not hurt it
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        writer.write(b"\x00\x01garbage\r\n\r\n")
+        await writer.drain()
+        assert b" 400 " in await asyncio.wait_for(reader.read(), 5)
+        writer.close()
+        await writer.wait_closed()
+    finally:
+        await server.close()
+        await server.close()
+
+
+async def test_metrics_route_absent_when_switched_off():
+    stats = ServiceStats()
+    server = StatusServer("127.0.0.1", 0, lambda: {}, stats, metrics_enabled=False)
+    await server.open()
+    try:
+        assert (await _get(server.bound_port, "/metrics"))[0] == 404
+        assert (await _get(server.bound_port, "/images/latest.jpg"))[0] == 404
+    finally:
+        await server.close()
+
+
+def test_annotate_draws_outline_landmarks_and_caption():
+    carrier, result = _result()
+    frame = _frame()
+    req = DetectionRequest(carrier.code, Pose(1520.0, 0.0, 0.0), request_id=9)
+    roi = region_of_interest(carrier, req.expected, EnvelopeSettings(), MOUNT, frame)
+    assert roi is not None and roi[0] < result.landmarks.points[:, 0].min() < roi[2]
+    image = annotate(ImageJob(frame, req, result, carrier, MOUNT, roi))
+    assert image.shape == (480, 640, 3)
+    # the measured outline is drawn green along the top edge between TL and TR
+    tl, tr = result.landmarks.points[0], result.landmarks.points[1]
+    mid = np.round((tl + tr) / 2).astype(int)
+    patch = image[mid[1] - 2:mid[1] + 3, mid[0] - 2:mid[0] + 3].reshape(-1, 3)
+    assert any((p[1] > 150 and p[0] < 60 and p[2] < 60) for p in patch)
+
+
+async def test_image_ring_keeps_only_the_newest_and_never_half_written(tmp_path):
+    carrier, result = _result()
+    written = []
+    ring = AnnotatedImageRing(tmp_path, keep_last=3, on_written=lambda: written.append(1))
+    ring.open()
+    task = asyncio.create_task(ring.run())
+    try:
+        for i in range(6):
+            job = ImageJob(_frame(), DetectionRequest(carrier.code, Pose(1500.0, 0.0, 0.0), request_id=i + 1),
+                           result, carrier, MOUNT, None)
+            while not ring.submit(job):  # queue full: the request path would drop it; here we wait
+                await asyncio.sleep(0.01)
+        for _ in range(500):
+            if len(written) == 6:
+                break
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.05)
+    finally:
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert files == ["00000004-r00004-ok.jpg", "00000005-r00005-ok.jpg", "00000006-r00006-ok.jpg"]
+    assert cv2.imread(str(tmp_path / files[-1])).shape == (480, 640, 3)
+    again = AnnotatedImageRing(tmp_path, keep_last=2)
+    again.open()
+    assert again.names() == files[1:] and len(list(tmp_path.iterdir())) == 2
+
+
+def test_continuous_results_are_rate_limited_but_code_changes_are_kept(tmp_path):
+    carrier, result = _result()
+    ring = AnnotatedImageRing(tmp_path, keep_last=10)
+    req = DetectionRequest(carrier.code, Pose(1500.0, 0.0, 0.0), request_id=5, continuous=True)
+    assert ring.submit(ImageJob(_frame(), req, result, carrier, MOUNT, None))
+    assert not ring.submit(ImageJob(_frame(), req, result, carrier, MOUNT, None))
+    other = DetectionResult(ResultCode.LOW_CONFIDENCE, confidence=0.2)
+    assert ring.submit(ImageJob(_frame(), req, other, carrier, MOUNT, None))
