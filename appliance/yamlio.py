@@ -30,20 +30,53 @@ class LocatedYaml:
         return None
 
 
-def _walk(node: yaml.Node, path: KeyPath, lines: dict[KeyPath, int]) -> None:
+def _walk(node: yaml.Node, path: KeyPath, lines: dict[KeyPath, int], duplicates: list[str]) -> None:
     if isinstance(node, yaml.MappingNode):
         for key_node, value_node in node.value:
             key = key_node.value
-            lines[path + (key,)] = key_node.start_mark.line + 1
-            _walk(value_node, path + (key,), lines)
+            line = key_node.start_mark.line + 1
+            if path + (key,) in lines:
+                # PyYAML silently keeps the last value; a repeated key is almost always a mistake.
+                duplicates.append(f"{line}: {format_location(path + (key,))}: "
+                                  f"key repeated (first at line {lines[path + (key,)]})")
+                continue
+            lines[path + (key,)] = line
+            _walk(value_node, path + (key,), lines, duplicates)
     elif isinstance(node, yaml.SequenceNode):
         for i, item in enumerate(node.value):
             lines[path + (i,)] = item.start_mark.line + 1
-            _walk(item, path + (i,), lines)
+            _walk(item, path + (i,), lines, duplicates)
+
+
+def _path_at_error(text: str) -> KeyPath:
+    """The key path being parsed when the YAML parser stopped (best effort, for the message)."""
+    stack: list[list] = []  # [kind, current key or index, expecting a key]
+    try:
+        for event in yaml.parse(text, Loader=yaml.SafeLoader):
+            top = stack[-1] if stack else None
+            is_value = top is not None and not (top[0] == "map" and top[2])
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                if top is not None and top[0] == "seq":
+                    top[1] += 1
+                elif top is not None:
+                    top[2] = True  # after this value, a key follows
+                stack.append(["map", None, True] if isinstance(event, yaml.MappingStartEvent) else ["seq", -1, False])
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                stack.pop()
+            elif isinstance(event, (yaml.ScalarEvent, yaml.AliasEvent)) and top is not None:
+                if top[0] == "seq":
+                    top[1] += 1
+                elif is_value:
+                    top[2] = True
+                else:
+                    top[1], top[2] = getattr(event, "value", None), False
+    except yaml.YAMLError:
+        pass
+    return tuple(entry[1] for entry in stack if entry[1] is not None and entry[1] != -1)
 
 
 def load_located(text: str, source: str) -> LocatedYaml:
-    """Parse YAML text; a syntax error becomes a ConfigError naming file and line."""
+    """Parse YAML text; a syntax error becomes a ConfigError naming file, line and key path."""
     try:
         data = yaml.safe_load(text)
         root = yaml.compose(text, Loader=yaml.SafeLoader)
@@ -51,10 +84,19 @@ def load_located(text: str, source: str) -> LocatedYaml:
         mark = getattr(exc, "problem_mark", None)
         where = f"{source}:{mark.line + 1}" if mark is not None else source
         problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(f"{where}: YAML syntax error: {problem}") from exc
+        context, context_mark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+        if context and context_mark is not None and mark is not None and context_mark.line != mark.line:
+            problem += f" ({context} started at line {context_mark.line + 1})"
+        path = _path_at_error(text)
+        key = f"{format_location(path)}: " if path else ""
+        raise ConfigError(f"{where}: {key}YAML syntax error: {problem}") from exc
     lines: dict[KeyPath, int] = {(): 1}
+    duplicates: list[str] = []
     if root is not None:
-        _walk(root, (), lines)
+        _walk(root, (), lines, duplicates)
+    if duplicates:
+        problems = [f"{source}:{d}" for d in duplicates]
+        raise ConfigError(f"{source}: repeated keys:\n  " + "\n  ".join(problems), problems)
     return LocatedYaml(data, lines, source)
 
 
@@ -86,18 +128,23 @@ def validation_problems(exc: pydantic.ValidationError, doc: LocatedYaml, prefix:
         msg = err["msg"]
         if err["type"] == "extra_forbidden":
             msg = "unknown key (not allowed here)"
-        problems.append(f"{where}: {format_location(loc)}: {msg}")
-    return problems
+        elif err["type"] in ("value_error", "assertion_error") and "error" in err.get("ctx", {}):
+            msg = str(err["ctx"]["error"])  # our own message, without pydantic's "Value error, " prefix
+        problems.append((line or 0, f"{where}: {format_location(loc)}: {msg}"))
+    problems.sort(key=lambda p: p[0])  # reading order of the file
+    return [text for _, text in problems]
 
 
 def validate_located(model: type[pydantic.BaseModel], doc: LocatedYaml, what: str,
-                     error_type: type[ConfigError] = ConfigError) -> Any:
-    """Validate a located document into ``model`` or raise ``error_type`` listing every problem."""
+                     error_type: type[ConfigError] = ConfigError, context: dict[str, Any] | None = None) -> Any:
+    """Validate a located document into ``model`` or raise ``error_type`` listing every problem.
+
+    ``context`` is passed to pydantic validators (configuration: the folder relative paths start from)."""
     data = doc.data if doc.data is not None else {}
     if not isinstance(data, dict):
         raise error_type(f"{doc.source}:1: {what} must be a mapping of keys, got {type(data).__name__}")
     try:
-        return model.model_validate(data)
+        return model.model_validate(data, context=context)
     except pydantic.ValidationError as exc:
         problems = validation_problems(exc, doc)
         raise error_type(f"{doc.source}: invalid {what}:\n  " + "\n  ".join(problems), problems) from exc

@@ -1,0 +1,332 @@
+"""Typed configuration: one YAML file validated into frozen models.
+
+Everything has a default, so an empty file (or none) runs: synthetic camera,
+Modbus as in shared/spec/plc-interface.md, the shipped landmark model and
+catalogue. Each plugin section names a plugin key and its ``options``, which
+the plugin's own ``Options`` model validates (appliance.registry), so option
+problems are reported with their key path and line like any other.
+Relative paths are taken from the folder of the configuration file.
+docs/configuration.md is generated from these models (appliance/config_docs.py).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator,
+                      model_validator)
+
+from appliance import registry
+from appliance.catalogue import DEFAULT_CATALOGUE_DIR
+from appliance.domain import Pose
+from appliance.errors import ConfigError, PluginUnavailable
+from appliance.geometry import CameraMounting, RigidTransform
+from appliance.pose.settings import PoseSettings, ValiditySettings
+from appliance.yamlio import LocatedYaml, read_located, validate_located
+
+DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "models" / "landmarks.onnx"
+DEFAULT_STATE_DIR = Path("/var/lib/carrier-appliance")
+BUILT_IN = "(built-in defaults)"
+
+# Section attribute -> registry kind, for the plugin sections.
+PLUGIN_SECTIONS: dict[str, str] = {"camera": "cameras", "plc": "plc", "detector": "detectors"}
+
+
+def _resolve_path(path: Path, info: ValidationInfo) -> Path:
+    path = path.expanduser()
+    if not path.is_absolute():
+        base = (info.context or {}).get("base_dir")
+        path = (Path(base) if base else Path.cwd()) / path
+    return path
+
+
+ConfigPath = Annotated[Path, AfterValidator(_resolve_path)]
+
+
+def default_state_dir() -> Path:
+    """systemd's ``StateDirectory=`` sets $STATE_DIRECTORY (colon-separated when several)."""
+    env = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
+    return Path(env) if env else DEFAULT_STATE_DIR
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _empty_is_default(cls, data: Any) -> Any:
+        # ``camera:`` with every child commented out is YAML null: treat it as "all defaults".
+        return {} if data is None else data
+
+
+def plugin_class(kind: str, key: str) -> Any:
+    """The plugin class, or ValueError saying which plugin could not be loaded and why."""
+    try:
+        return registry.load(kind, key)
+    except PluginUnavailable as exc:
+        cause = exc.__cause__
+        module = registry.IN_TREE.get(kind, {}).get(key, "").partition(":")[0]
+        if isinstance(cause, ModuleNotFoundError) and module and (cause.name or "") in _parents(module):
+            # registry would call the plugin's own module a "package to install"
+            raise ValueError(f"{kind} plugin {key!r}: its module {module} is not part of this installation") from exc
+        raise ValueError(str(exc)) from exc
+    except Exception as exc:  # a plugin failing at import (or lacking its class) is a configuration problem
+        raise ValueError(f"{kind} plugin {key!r} cannot be loaded: {type(exc).__name__}: {exc}") from exc
+
+
+def _parents(module: str) -> set[str]:
+    parts = module.split(".")
+    return {".".join(parts[:n]) for n in range(1, len(parts) + 1)}
+
+
+def plugin_options_model(kind: str, key: str) -> type[BaseModel]:
+    klass = plugin_class(kind, key)
+    model = getattr(klass, "Options", None)
+    if not (isinstance(model, type) and issubclass(model, BaseModel)):
+        raise ValueError(f"{kind} plugin {key!r} ({klass.__module__}.{klass.__qualname__}) "
+                         f"has no pydantic `Options` model")
+    return model
+
+
+class _PluginSection(_Section):
+    """``plugin`` (a registry key) and ``options`` validated by that plugin's ``Options``.
+
+    Subclasses declare ``plugin`` before ``options`` so the options validator sees the key."""
+
+    kind: ClassVar[str]
+
+    @field_validator("plugin", check_fields=False)
+    @classmethod
+    def _plugin_loads(cls, key: str) -> str:
+        plugin_options_model(cls.kind, key)
+        return key
+
+    @field_validator("options", check_fields=False)
+    @classmethod
+    def _options_valid(cls, value: Any, info: ValidationInfo) -> Any:
+        key = info.data.get("plugin")
+        if key is None:  # the plugin itself failed; that problem is already reported
+            return value
+        model = plugin_options_model(cls.kind, key)
+        if isinstance(value, model):
+            return value
+        return model.model_validate({} if value is None else value, context=info.context)
+
+
+_OPTIONS_DESCRIPTION = ("Options of the chosen plugin, validated by that plugin's own `Options` model "
+                        "(see the plugin sections below); empty: the plugin's defaults.")
+
+
+class MountingSettings(_Section):
+    """Where the camera sits on the vehicle, in the vehicle frame (x forward, y left, z up, origin on
+    the floor at the reference point). Angles as in appliance/geometry.py: roll about the viewing axis
+    (positive: the camera turns clockwise seen from behind it), then pitch (positive: looks down), then yaw about the
+    vehicle z axis (positive: looks left)."""
+
+    x_mm: float = Field(0.0, ge=-10000, le=10000, description="Camera optical centre, forward of the reference point, mm.")
+    y_mm: float = Field(0.0, ge=-10000, le=10000, description="Camera optical centre, left of the reference point, mm.")
+    z_mm: float = Field(300.0, ge=0, le=5000, description="Camera optical centre above the floor, mm.")
+    roll_deg: float = Field(0.0, ge=-180, le=180, description="Rotation about the viewing axis, degrees.")
+    pitch_deg: float = Field(10.0, ge=-90, le=90, description="Downward tilt, degrees (positive: looks down).")
+    yaw_deg: float = Field(0.0, ge=-180, le=180, description="Turn about the vehicle z axis, degrees (positive: looks left).")
+
+    def to_camera_mounting(self) -> CameraMounting:
+        return CameraMounting(self.x_mm, self.y_mm, self.z_mm, self.roll_deg, self.pitch_deg, self.yaw_deg)
+
+    def vehicle_from_camera(self) -> RigidTransform:
+        return self.to_camera_mounting().vehicle_from_camera()
+
+
+class CameraSettings(_PluginSection):
+    """The RGB-D source: the live D455, a recording, a dataset or the built-in synthetic scene."""
+
+    kind: ClassVar[str] = "cameras"
+    plugin: str = Field("synthetic", validate_default=True, description="Camera plugin: synthetic, dataset, realsense, realsense-playback "
+                                                 "(or a third-party key from entry point group carrier_appliance.cameras).")
+    options: Any = Field(default_factory=dict, validate_default=True, description=_OPTIONS_DESCRIPTION)
+    mounting: MountingSettings = Field(default_factory=dict, validate_default=True, description="Camera mounting on the vehicle.")
+
+
+class PlcSettings(_PluginSection):
+    """The link to the vehicle PLC (register map and roles: docs/plc-interface.md)."""
+
+    kind: ClassVar[str] = "plc"
+    plugin: str = Field("modbus", validate_default=True, description="PLC protocol plugin: modbus or opcua "
+                                              "(or a third-party key from entry point group carrier_appliance.plc).")
+    options: Any = Field(default_factory=dict, validate_default=True, description=_OPTIONS_DESCRIPTION)
+
+
+class DetectorSettings(_PluginSection):
+    """The landmark detector (the four corners of the carrier's front face)."""
+
+    kind: ClassVar[str] = "detectors"
+    plugin: str = Field("onnx", validate_default=True, description="Detector plugin: onnx (onnxruntime), or a third-party key from "
+                                            "entry point group carrier_appliance.detectors.")
+    model_path: ConfigPath = Field(default_factory=lambda: DEFAULT_MODEL_PATH,
+                                   json_schema_extra={"default_text": "appliance/data/models/landmarks.onnx (shipped)"},
+                                   description="Landmark model file (ONNX); default: the model shipped with the appliance.")
+    options: Any = Field(default_factory=dict, validate_default=True, description=_OPTIONS_DESCRIPTION)
+
+
+class EnvelopeSettings(_Section):
+    """Placement envelope: how far the found pose may lie from the expected one. A carrier found farther
+    away is answered OUT_OF_RANGE; the image search region covers the whole envelope."""
+
+    depth_mm: float = Field(200.0, gt=0, le=2000, description="Largest |found - expected| depth, mm.")
+    offset_mm: float = Field(200.0, gt=0, le=2000, description="Largest |found - expected| lateral offset, mm.")
+    yaw_deg: float = Field(10.0, gt=0, le=90, description="Largest |found - expected| yaw, degrees.")
+    roi_margin_mm: float = Field(100.0, ge=0, le=1000, description="The region of interest is the face at every "
+                                 "envelope extreme, enlarged by this margin on every side, mm.")
+
+    def contains(self, expected: Pose, found: Pose) -> bool:
+        d = found.minus(expected)
+        return abs(d.depth_mm) <= self.depth_mm and abs(d.offset_mm) <= self.offset_mm and abs(d.yaw_deg) <= self.yaw_deg
+
+
+class WorkingRangeSettings(_Section):
+    """Which expected poses are usable requests at all; others are answered BAD_REQUEST at once."""
+
+    min_depth_mm: float = Field(500.0, ge=0, description="Smallest expected depth, mm.")
+    max_depth_mm: float = Field(4000.0, gt=0, le=20000, description="Largest expected depth, mm.")
+    max_abs_offset_mm: float = Field(1000.0, ge=0, le=10000, description="Largest |expected offset|, mm.")
+    max_abs_yaw_deg: float = Field(30.0, ge=0, le=180, description="Largest |expected yaw|, degrees.")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> WorkingRangeSettings:
+        if self.min_depth_mm >= self.max_depth_mm:
+            raise ValueError(f"min_depth_mm ({self.min_depth_mm:g}) must be below max_depth_mm ({self.max_depth_mm:g})")
+        return self
+
+    def problem(self, expected: Pose) -> str | None:
+        """Why ``expected`` is not a usable request, or None when it is."""
+        if not expected.is_finite():
+            return "expected pose is not a finite number"
+        if not self.min_depth_mm <= expected.depth_mm <= self.max_depth_mm:
+            return f"expected depth {expected.depth_mm:g} mm outside {self.min_depth_mm:g}..{self.max_depth_mm:g} mm"
+        if abs(expected.offset_mm) > self.max_abs_offset_mm:
+            return f"expected offset {expected.offset_mm:g} mm beyond ±{self.max_abs_offset_mm:g} mm"
+        if abs(expected.yaw_deg) > self.max_abs_yaw_deg:
+            return f"expected yaw {expected.yaw_deg:g} deg beyond ±{self.max_abs_yaw_deg:g} deg"
+        return None
+
+
+class TimeoutSettings(_Section):
+    """Time limits of the appliance's own I/O (the PLC request timeout and watchdog are PLC handshake settings)."""
+
+    camera_open_timeout_ms: int = Field(10000, gt=0, le=600000, description="Opening the camera and getting its first frame, ms.")
+    camera_frame_timeout_ms: int = Field(1000, gt=0, le=60000, description="Longest wait for the next frame; "
+                                         "beyond it the camera counts as faulty (CAMERA_FAULT), ms.")
+    model_load_timeout_ms: int = Field(30000, gt=0, le=600000, description="Loading the landmark model, ms.")
+    model_warmup_timeout_ms: int = Field(30000, gt=0, le=600000, description="Warm-up inferences before READY is set, ms.")
+    shutdown_timeout_ms: int = Field(5000, gt=0, le=60000, description="Orderly shutdown on SIGTERM before giving up on "
+                                     "closing the links, ms.")
+
+
+class AnnotatedImageSettings(_Section):
+    """Annotated diagnostic images (colour, depth, landmarks, pose) written per request."""
+
+    enabled: bool = Field(False, description="Write an annotated image for every result.")
+    directory: ConfigPath | None = Field(None, description="Folder for the images; empty: `images` in the state directory.")
+    keep_last: int = Field(200, ge=1, le=1_000_000, description="Keep only the newest N images; older ones are deleted.")
+
+
+class HttpStatusSettings(_Section):
+    """A small HTTP status endpoint (health, last results) for the commissioning engineer."""
+
+    enabled: bool = Field(False, description="Serve the status endpoint.")
+    host: str = Field("127.0.0.1", description="IP address to listen on; 127.0.0.1 keeps it on the vehicle PC.")
+    port: int = Field(9180, ge=1, le=65535, description="TCP port.")
+
+    @field_validator("host")
+    @classmethod
+    def _ip(cls, host: str) -> str:
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise ValueError(f"{host!r} is not an IP address (for example 127.0.0.1 or 0.0.0.0)") from None
+        return host
+
+
+class PrometheusSettings(_Section):
+    """Prometheus metrics (request counts, result codes, stage latencies)."""
+
+    enabled: bool = Field(False, description="Serve metrics at /metrics of the HTTP status endpoint (needs http.enabled).")
+
+
+class DiagnosticsSettings(_Section):
+    """Logging, diagnostic images, status endpoint, metrics and where state is kept."""
+
+    log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="Log level of the service.")
+    images: AnnotatedImageSettings = Field(default_factory=dict, validate_default=True, description="Annotated images.")
+    http: HttpStatusSettings = Field(default_factory=dict, validate_default=True, description="HTTP status endpoint.")
+    prometheus: PrometheusSettings = Field(default_factory=dict, validate_default=True, description="Prometheus metrics.")
+    state_dir: ConfigPath = Field(default_factory=default_state_dir,
+                                  json_schema_extra={"default_text": "$STATE_DIRECTORY, else /var/lib/carrier-appliance"},
+                                  description="Folder for state (diagnostic images, rejected certificates, ...); "
+                                              "default $STATE_DIRECTORY (systemd StateDirectory=), else /var/lib/carrier-appliance.")
+
+    @field_validator("log_level", mode="before")
+    @classmethod
+    def _lower(cls, value: Any) -> Any:
+        return value.lower() if isinstance(value, str) else value
+
+    @model_validator(mode="after")
+    def _metrics_need_http(self) -> DiagnosticsSettings:
+        if self.prometheus.enabled and not self.http.enabled:
+            raise ValueError("prometheus.enabled needs http.enabled: metrics are served by the HTTP status endpoint")
+        return self
+
+    def images_dir(self) -> Path:
+        return self.images.directory if self.images.directory is not None else self.state_dir / "images"
+
+
+class AppConfig(_Section):
+    """The whole appliance configuration (one YAML file)."""
+
+    camera: CameraSettings = Field(default_factory=dict, validate_default=True, description="Camera source and mounting.")
+    plc: PlcSettings = Field(default_factory=dict, validate_default=True, description="PLC link.")
+    detector: DetectorSettings = Field(default_factory=dict, validate_default=True, description="Landmark detector.")
+    catalogue_dir: ConfigPath = Field(default_factory=lambda: DEFAULT_CATALOGUE_DIR,
+                                      json_schema_extra={"default_text": "carrier_types/ (shipped)"},
+                                      description="Folder of carrier type YAML files (docs/carrier-types.md).")
+    envelope: EnvelopeSettings = Field(default_factory=dict, validate_default=True, description="Placement envelope.")
+    working_range: WorkingRangeSettings = Field(default_factory=dict, validate_default=True, description="Usable requests.")
+    pose: PoseSettings = Field(default_factory=dict, validate_default=True, description="Pose estimator.")
+    validity: ValiditySettings = Field(default_factory=dict, validate_default=True, description="Validity checks.")
+    timeouts: TimeoutSettings = Field(default_factory=dict, validate_default=True, description="Time limits.")
+    diagnostics: DiagnosticsSettings = Field(default_factory=dict, validate_default=True, description="Diagnostics.")
+
+
+def _validate(doc: LocatedYaml, base_dir: Path) -> AppConfig:
+    return validate_located(AppConfig, doc, "configuration", ConfigError, context={"base_dir": base_dir})
+
+
+def load_config_located(path: Path | str) -> tuple[AppConfig, LocatedYaml]:
+    """The configuration and the parsed document (for tools that report further problems by line)."""
+    path = Path(path)
+    doc = read_located(path)
+    return _validate(doc, path.resolve().parent), doc
+
+
+def load_config(path: Path | str | None) -> AppConfig:
+    """Validate one YAML file; ``None`` gives the built-in defaults.
+
+    Raises ConfigError whose ``problems`` each read ``file:line: key.path: message``."""
+    if path is None:
+        return default_config()
+    return load_config_located(path)[0]
+
+
+def default_config() -> AppConfig:
+    """The built-in defaults (what an empty file gives), relative paths from the working directory."""
+    return _validate(LocatedYaml(None, {}, BUILT_IN), Path.cwd())
+
+
+def config_to_yaml(config: AppConfig) -> str:
+    """The configuration as YAML that load_config reads back to an equal configuration."""
+    import yaml
+
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False, allow_unicode=True)
