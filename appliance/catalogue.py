@@ -15,8 +15,9 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError, ValidationError
 
-from appliance.errors import CatalogueError
+from appliance.errors import CatalogueError, ConfigError
 from appliance.geometry import face_landmarks_model
 from appliance.yamlio import read_located, validate_located
 
@@ -110,33 +111,43 @@ class CarrierType(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> CarrierType:
-        names = [p.name for p in self.parts]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"part names must be unique, repeated: {dup}")
-        for p in self.parts:
+        # Every problem is reported with the key path it is about, so the file line can be named.
+        problems: list[tuple[tuple[str | int, ...], str]] = []
+        first_part: dict[str, int] = {}
+        for i, p in enumerate(self.parts):
+            if p.name in first_part:
+                problems.append((("parts", i, "name"), f"part name {p.name!r} repeated (first: parts[{first_part[p.name]}])"))
+            first_part.setdefault(p.name, i)
             if p.material not in self.materials:
-                raise ValueError(f"part {p.name!r} uses material {p.material!r}, not one of {sorted(self.materials)}")
+                problems.append((("parts", i, "material"),
+                                 f"part {p.name!r} uses material {p.material!r}, not one of {sorted(self.materials)}"))
         hw, h, L = self.face.width_mm / 2, self.face.height_mm, self.length_mm
         tol = FACE_OUTLINE_TOLERANCE_MM
-        for p in self.parts:
+        for i, p in enumerate(self.parts):
             (x0, y0, z0), (x1, y1, z1) = p.min_mm, p.max_mm
             if x0 < -tol or x1 > L + tol or y0 < -hw - tol or y1 > hw + tol or z0 < -tol or z1 > h + 1000 + tol:
-                raise ValueError(f"part {p.name!r} lies outside the carrier (x 0..{L}, y ±{hw})")
+                problems.append((("parts", i), f"part {p.name!r} lies outside the carrier (x 0..{L:g}, y ±{hw:g})"))
         front = [p for p in self.parts if abs(p.min_mm[0]) <= tol]
         if not front:
-            raise ValueError("no part touches the front face plane x = 0")
-        ys = [p.min_mm[1] for p in front] + [p.max_mm[1] for p in front]
-        zs = [p.min_mm[2] for p in front] + [p.max_mm[2] for p in front]
-        outline = (min(ys), max(ys), min(zs), max(zs))
-        want = (-hw, hw, 0.0, h)
-        if any(abs(a - b) > tol for a, b in zip(outline, want)):
-            raise ValueError(
-                f"front parts span y {outline[0]:.1f}..{outline[1]:.1f}, z {outline[2]:.1f}..{outline[3]:.1f} "
-                f"but the face is y {-hw:.1f}..{hw:.1f}, z 0..{h:.1f}")
-        for r in self.reference_regions + self.pockets:
-            if r.y_min_mm < -hw - tol or r.y_max_mm > hw + tol or r.z_min_mm < -tol or r.z_max_mm > h + tol:
-                raise ValueError(f"face region {r.name!r} lies outside the face")
+            problems.append((("parts",), "no part touches the front face plane x = 0"))
+        else:
+            ys = [p.min_mm[1] for p in front] + [p.max_mm[1] for p in front]
+            zs = [p.min_mm[2] for p in front] + [p.max_mm[2] for p in front]
+            outline = (min(ys), max(ys), min(zs), max(zs))
+            want = (-hw, hw, 0.0, h)
+            if any(abs(a - b) > tol for a, b in zip(outline, want)):
+                problems.append((("face",),
+                                 f"front parts span y {outline[0]:.1f}..{outline[1]:.1f}, z {outline[2]:.1f}..{outline[3]:.1f} "
+                                 f"but the face is y {-hw:.1f}..{hw:.1f}, z 0..{h:.1f}"))
+        for key in ("reference_regions", "pockets"):
+            for i, r in enumerate(getattr(self, key)):
+                if r.y_min_mm < -hw - tol or r.y_max_mm > hw + tol or r.z_min_mm < -tol or r.z_max_mm > h + tol:
+                    problems.append(((key, i), f"face region {r.name!r} lies outside the face "
+                                               f"(y ±{hw:g}, z 0..{h:g})"))
+        if problems:
+            raise ValidationError.from_exception_data("CarrierType", [
+                {"type": PydanticCustomError("carrier_consistency", "{msg}", {"msg": msg}), "loc": loc, "input": None}
+                for loc, msg in problems])
         return self
 
     def landmarks_model(self) -> np.ndarray:
@@ -199,15 +210,16 @@ def load_catalogue(directory: Path | str | None = None) -> Catalogue:
     first_file: dict[tuple[str, object], Path] = {}
     for path in files:
         try:
-            ct = load_carrier_type(path)
-        except CatalogueError as exc:
-            problems.extend(exc.problems if len(exc.problems) > 1 or exc.problems[0] != str(exc) else [str(exc)])
+            doc = read_located(path)
+            ct = validate_located(CarrierType, doc, "carrier type", CatalogueError)
+        except ConfigError as exc:  # includes YAML syntax errors, which yamlio raises as plain ConfigError
+            problems.extend(exc.problems)
             continue
         clash = False
         for key, value in (("code", ct.code), ("name", ct.name)):
             other = first_file.get((key, value))
             if other is not None:
-                problems.append(f"{path}: {key}: {value!r} is already used by {other}")
+                problems.append(f"{path}:{doc.line_of((key,))}: {key}: {value!r} is already used by {other}")
                 clash = True
         if clash:
             continue
