@@ -8,8 +8,9 @@ Frames (shared/spec/dataset-format.md):
 
 Mounting angles: a camera with roll = pitch = yaw = 0 looks straight along the
 vehicle's x axis with its image rows horizontal. Then, in this order,
-``roll_deg`` turns it about its viewing axis (positive: the image content turns
-clockwise), ``pitch_deg`` tilts it (positive: looks down) and ``yaw_deg`` turns
+``roll_deg`` turns it about its viewing axis (positive: the camera turns
+clockwise as seen from behind it, so the image content turns counter-clockwise),
+``pitch_deg`` tilts it (positive: looks down) and ``yaw_deg`` turns
 it about the vehicle's z axis (positive: looks to the left). In formulas:
 ``R_vehicle_from_camera = Rz(yaw) @ Ry(pitch) @ Rx(roll) @ R_BASE``.
 """
