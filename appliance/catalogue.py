@@ -71,13 +71,14 @@ class Part(_Strict):
 
 
 class FaceRegion(_Strict):
-    """A rectangle on the front face plane (x = 0): y from left edge, z from the floor."""
+    """A rectangle on the front face plane (x = 0), in model coordinates: y from the face centre
+    (positive: left as seen from the vehicle), z from the floor."""
 
-    name: str
-    y_min_mm: float
-    y_max_mm: float
-    z_min_mm: float
-    z_max_mm: float
+    name: str = Field(min_length=1, description="Name, for diagnostics.")
+    y_min_mm: float = Field(description="Right edge of the rectangle (smaller y), mm.")
+    y_max_mm: float = Field(description="Left edge of the rectangle (larger y), mm.")
+    z_min_mm: float = Field(description="Lower edge, height above the floor, mm.")
+    z_max_mm: float = Field(description="Upper edge, height above the floor, mm.")
 
     @model_validator(mode="after")
     def _ordered(self) -> FaceRegion:
@@ -98,16 +99,17 @@ class ToleranceOverride(_Strict):
 class CarrierType(_Strict):
     code: int = Field(ge=1, le=65535, description="The uint16 the PLC sends as `carrier_type`.")
     name: str = Field(pattern=r"^[a-z][a-z0-9_]*$", description="Identifier used in datasets and configuration.")
-    description: str = ""
-    face: Face
+    description: str = Field("", description="Free text shown by `carrier-appliance catalogue`.")
+    face: Face = Field(description="Outline of the front face (the four landmarks are its corners).")
     length_mm: float = Field(gt=0, le=5000, description="Depth of the carrier along its x axis, mm.")
-    materials: dict[str, Material] = Field(min_length=1)
-    parts: list[Part] = Field(min_length=1)
+    materials: dict[str, Material] = Field(min_length=1, description="Named surface materials used by the parts.")
+    parts: list[Part] = Field(min_length=1, description="The carrier as axis-aligned boxes in the model frame.")
     pockets: list[FaceRegion] = Field(default_factory=list, description="Fork pockets / openings in the face.")
     reference_regions: list[FaceRegion] = Field(
         min_length=2, description="Solid areas of the front face for depth reference regions (study's method).")
     see_through: bool = Field(False, description="Front is mostly open (mesh): depth behind it is normal.")
-    tolerance: ToleranceOverride = Field(default_factory=ToleranceOverride)
+    tolerance: ToleranceOverride = Field(default_factory=ToleranceOverride,
+                                         description="Per-type pose tolerance overrides (default: 1 %, 1 %, 1 deg).")
 
     @model_validator(mode="after")
     def _consistent(self) -> CarrierType:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -191,3 +192,15 @@ def test_catalogue_command(tmp_path, capsys):
     assert cli_main(["catalogue", "--dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert f"{tmp_path / 'bad.yaml'}:1: code: Input should be greater than or equal to 1" in err
+
+
+def test_carrier_types_doc_example_is_valid_and_every_key_is_explained(tmp_path):
+    from appliance.catalogue import CarrierType, Face, Material, MeshSpec, Part, FaceRegion, ToleranceOverride
+
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "carrier-types.md").read_text(encoding="utf-8")
+    example = doc.split("```yaml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "example.yaml").write_text(example)
+    assert load_catalogue(tmp_path).names() == ["klt_6280"]
+    for model in (CarrierType, Face, Material, MeshSpec, Part, FaceRegion, ToleranceOverride):
+        for key in model.model_fields:
+            assert re.search(rf"`([a-z_]+\.)?{key}(\.[a-z_]+)?`", doc), f"{model.__name__}.{key} is not explained"
