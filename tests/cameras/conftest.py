@@ -1,0 +1,10 @@
+"""Fixtures of the camera tests."""
+
+import pytest
+
+from appliance.catalogue import load_catalogue
+
+
+@pytest.fixture(scope="session")
+def catalogue():
+    return load_catalogue()
