@@ -1,0 +1,136 @@
+"""Keeps the camera streaming and hands out the newest frame: the service's camera supervisor.
+
+One task grabs frames continuously at the camera's own rate and keeps only the
+newest (older ones are dropped, so no queue builds up however slow the
+pipeline is). A request waits for the first frame captured after it arrived;
+in continuous mode that is the newest frame after the previous result.
+
+The hub also decides whether the camera is up: no frame within
+``frame_timeout_s`` (or an error) marks it down, logged once; the camera is
+then closed and reopened with exponential backoff until frames flow again,
+logged once more. READY follows ``streaming``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+
+from appliance.camera import CameraSource
+from appliance.domain import RGBDFrame
+from appliance.errors import OperationError, OperationTimeout
+
+log = logging.getLogger(__name__)
+
+BACKOFF_START_S = 0.2
+BACKOFF_MAX_S = 5.0
+
+
+class FrameHub:
+    def __init__(self, camera: CameraSource, *, frame_timeout_s: float, open_timeout_s: float) -> None:
+        self.camera = camera
+        self.frame_timeout_s = frame_timeout_s
+        self.open_timeout_s = open_timeout_s
+        self.latest: RGBDFrame | None = None
+        self.frames = 0
+        self.faults = 0
+        self.last_error = ""
+        self._streaming = False
+        self._new_frame = asyncio.Condition()
+        self._first_frame = asyncio.Event()
+
+    @property
+    def streaming(self) -> bool:
+        return self._streaming and self.camera.streaming
+
+    def last_frame_age_s(self) -> float | None:
+        return None if self.latest is None else time.monotonic() - self.latest.timestamp_s
+
+    async def wait_streaming(self, timeout_s: float) -> bool:
+        """True once the first frame arrived (start-up waits for it before READY)."""
+        try:
+            async with asyncio.timeout(timeout_s):
+                await self._first_frame.wait()
+        except TimeoutError:
+            return False
+        return True
+
+    async def frame_after(self, t_monotonic: float, timeout_s: float) -> RGBDFrame:
+        """The newest frame captured after ``t_monotonic``; OperationTimeout when none comes in time,
+        OperationError at once while the camera is down."""
+        frame = self.latest
+        if frame is not None and frame.timestamp_s > t_monotonic:
+            return frame
+        if not self._streaming:
+            raise OperationError(f"camera {self.camera.key} is not streaming: {self.last_error or 'starting'}")
+        try:
+            async with asyncio.timeout(timeout_s), self._new_frame:
+                await self._new_frame.wait_for(
+                    lambda: not self._streaming or (self.latest is not None and self.latest.timestamp_s > t_monotonic))
+        except TimeoutError:
+            raise OperationTimeout(f"camera {self.camera.key}: no new frame within {timeout_s * 1000:.0f} ms") from None
+        if not self._streaming or self.latest is None:
+            raise OperationError(f"camera {self.camera.key} stopped streaming: {self.last_error}")
+        return self.latest
+
+    async def run(self) -> None:
+        """Until cancelled: open, stream, and reopen after faults. Closes the camera when cancelled."""
+        backoff = BACKOFF_START_S
+        was_down_logged = False
+        try:
+            while True:
+                try:
+                    async with asyncio.timeout(self.open_timeout_s):
+                        await self.camera.open()
+                    # The first frame may take as long as opening (a USB camera's auto exposure).
+                    await self._publish(await self.camera.frame_after(0.0, self.open_timeout_s))
+                    if was_down_logged:
+                        log.info("camera %s streams again", self.camera.key)
+                        was_down_logged = False
+                    else:
+                        log.info("camera %s streaming", self.camera.key)
+                    backoff = BACKOFF_START_S
+                    while True:
+                        await self._publish(await self.camera.frame_after(0.0, self.frame_timeout_s))
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # any camera failure: mark down, reopen
+                    reason = str(exc) or type(exc).__name__
+                    await self._down(reason)
+                    if not was_down_logged:
+                        log.error("camera %s fault: %s; reconnecting with backoff (repeats not logged)",
+                                  self.camera.key, reason)
+                        was_down_logged = True
+                    await self._close_camera()
+                    await asyncio.sleep(backoff)
+                    backoff = min(backoff * 2, BACKOFF_MAX_S)
+        finally:
+            await self._down("service stopping")
+            await self._close_camera()
+
+    async def _publish(self, frame: RGBDFrame) -> None:
+        self.latest = frame
+        self.frames += 1
+        self._streaming = True
+        self._first_frame.set()
+        async with self._new_frame:
+            self._new_frame.notify_all()
+
+    async def _down(self, reason: str) -> None:
+        if self._streaming:
+            self.faults += 1
+        self._streaming = False
+        self.last_error = reason
+        self.latest = None  # a frame from before the fault must never answer a later request
+        async with self._new_frame:
+            self._new_frame.notify_all()
+
+    async def _close_camera(self) -> None:
+        try:
+            async with asyncio.timeout(self.open_timeout_s):
+                await self.camera.close()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # closing a broken camera may fail too; reopening decides
+            log.debug("closing camera %s failed: %s", self.camera.key, exc)

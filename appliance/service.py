@@ -1,0 +1,401 @@
+"""The composition root: builds camera, pipeline, PLC link and exchange from the configuration and runs them.
+
+Lifetime (``Service.run``):
+
+1. the PLC link opens and the exchange starts at once, so the PLC sees the
+   heartbeat and READY clear while the appliance starts;
+2. the camera supervisor (``FrameHub``) starts streaming; the model loads
+   (with ``EXTEND_TIMEOUT_USEC`` to systemd) and is warmed up on a real frame;
+3. READY is set in the PLC (and READY=1 sent to systemd) once the model is
+   warm and the camera streams; from then on ``health()`` follows them: camera
+   down gives READY clear and CAMERA_FAULT at once, a pipeline that keeps
+   failing gives INTERNAL_ERROR until a probe inference succeeds again;
+4. ``stop`` (SIGTERM/SIGINT in ``carrier-appliance run``) lets the exchange
+   write its last block (READY clear, a request in flight answered
+   INTERNAL_ERROR, the block written in one operation), then everything closes.
+
+All parts run in one ``asyncio.TaskGroup``; a part that fails for good ends
+the service with an error (systemd restarts it), a part that fails for a
+while (camera, PLC) is reconnected by its own supervisor.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+from appliance import __version__, registry
+from appliance.camera import CameraSource
+from appliance.catalogue import Catalogue, load_catalogue
+from appliance.config import AppConfig
+from appliance.diagnostics.http import StatusServer
+from appliance.diagnostics.images import AnnotatedImageRing, ImageJob
+from appliance.diagnostics.stats import ServiceStats
+from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
+from appliance.errors import InitialisationError, OperationError, OperationTimeout
+from appliance.frame_hub import FrameHub
+from appliance.geometry import RigidTransform
+from appliance.plc.exchange import PlcExchange
+from appliance.plc.handshake import HandshakeSettings, WorkingRange
+from appliance.plc.link import PlcLink, StatusBits
+from appliance.systemd_notify import SystemdNotifier
+
+log = logging.getLogger(__name__)
+
+# A pipeline that raises this many times in a row counts as down (INTERNAL_ERROR, READY clear).
+PIPELINE_FAILURES_DOWN = 3
+PIPELINE_PROBE_INTERVAL_S = 2.0
+WARMUP_RUNS = 3
+STATUS_SUMMARY_INTERVAL_S = 60.0
+
+# (request, result, frame or None) after every result, for the demo and tests.
+ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None], None]
+
+
+def handshake_settings(config: AppConfig) -> HandshakeSettings:
+    """The handshake settings with the configuration's top-level ``working_range`` applied."""
+    base = getattr(config.plc, "handshake", None) or HandshakeSettings()
+    wr = config.working_range
+    return base.model_copy(update={"working_range": WorkingRange(
+        depth_min_mm=wr.min_depth_mm, depth_max_mm=wr.max_depth_mm,
+        offset_min_mm=-wr.max_abs_offset_mm, offset_max_mm=wr.max_abs_offset_mm,
+        yaw_min_deg=-wr.max_abs_yaw_deg, yaw_max_deg=wr.max_abs_yaw_deg)})
+
+
+def build_pipeline(config: AppConfig, catalogue: Catalogue) -> Any:
+    """The configured pipeline (detector plugin, pose, validity); the model is loaded by ``open()``."""
+    from appliance.pipeline import Pipeline
+
+    return Pipeline.from_config(config, catalogue)
+
+
+class Service:
+    """One appliance: camera -> pipeline -> PLC, plus diagnostics."""
+
+    def __init__(self, config: AppConfig, *, catalogue: Catalogue | None = None,
+                 camera: CameraSource | None = None, pipeline: Any | None = None, link: PlcLink | None = None,
+                 notifier: SystemdNotifier | None = None, request_log: Any | None = None,
+                 observer: ResultObserver | None = None) -> None:
+        self.config = config
+        self.catalogue = catalogue if catalogue is not None else load_catalogue(config.catalogue_dir)
+        self.camera = camera if camera is not None else \
+            registry.load("cameras", config.camera.plugin)(config.camera.options)
+        self.link = link if link is not None else registry.load("plc", config.plc.plugin)(config.plc.options)
+        self.pipeline = pipeline if pipeline is not None else build_pipeline(config, self.catalogue)
+        self.notifier = notifier if notifier is not None else SystemdNotifier()
+        self.request_log = request_log
+        self.observer = observer
+        self.vehicle_from_camera: RigidTransform = config.camera.mounting.vehicle_from_camera()
+        t = config.timeouts
+        self.hub = FrameHub(self.camera, frame_timeout_s=t.camera_frame_timeout_ms / 1000.0,
+                            open_timeout_s=t.camera_open_timeout_ms / 1000.0)
+        self.exchange = PlcExchange(self.link, self.detect, settings=handshake_settings(config),
+                                    known_carrier_type=lambda code: self.catalogue.by_code(code) is not None,
+                                    ready=self.health)
+        self.stats = ServiceStats()
+        diag = config.diagnostics
+        self.images: AnnotatedImageRing | None = None
+        if diag.images.enabled:
+            self.images = AnnotatedImageRing(diag.images_dir(), diag.images.keep_last,
+                                             on_written=self._image_written, on_dropped=self._image_dropped)
+        self.http: StatusServer | None = None
+        if diag.http.enabled:
+            self.http = StatusServer(diag.http.host, diag.http.port, self.status, self.stats,
+                                     metrics_enabled=diag.prometheus.enabled, images=self.images)
+        self.state = "created"
+        self._model_ready = False
+        self._pipeline_failures = 0
+        self._pipeline_down = False
+        self._executor: ThreadPoolExecutor | None = None
+        self._last_recorded_id: int | None = None
+        self._last_logged_id: int | None = None
+        self._stop = asyncio.Event()
+
+    # ----------------------------------------------------------------- lifetime
+    def stop(self) -> None:
+        """Ask ``run()`` for an orderly shutdown (safe from a signal handler on the loop)."""
+        self._stop.set()
+
+    async def run(self) -> None:
+        """Serve until ``stop()``; raises InitialisationError when start-up fails for good."""
+        self.state = "starting"
+        self.notifier.status("starting: opening the PLC link")
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ThreadPoolExecutor-pipeline")
+        try:
+            async with contextlib.AsyncExitStack() as stack:
+                try:
+                    await self.link.open()
+                except Exception as exc:
+                    raise InitialisationError(f"PLC link {self.link.key}: {exc}") from exc
+                stack.push_async_callback(self.link.close)
+                if self.http is not None:
+                    await self.http.open()
+                    stack.push_async_callback(self.http.close)
+                if self.images is not None:
+                    await asyncio.to_thread(self.images.open)
+                async with asyncio.TaskGroup() as tg:
+                    exchange_task = tg.create_task(self.exchange.run(), name="plc-exchange")
+                    helpers = [tg.create_task(self.hub.run(), name="camera-hub")]
+                    if self.images is not None:
+                        helpers.append(tg.create_task(self.images.run(), name="diagnostic-images"))
+                    try:
+                        await self._start_up()
+                        helpers.append(tg.create_task(self._supervise(), name="service-supervisor"))
+                        await self._stop.wait()
+                    finally:
+                        self.state = "stopping"
+                        self.notifier.stopping()
+                        log.info("shutting down: leaving READY clear in the PLC")
+                        self.exchange.stop()
+                        try:
+                            async with asyncio.timeout(self.config.timeouts.shutdown_timeout_ms / 1000.0):
+                                await asyncio.shield(exchange_task)
+                        except TimeoutError:
+                            log.warning("the PLC exchange did not stop in time; cancelling it")
+                            exchange_task.cancel()
+                        for task in helpers:
+                            task.cancel()
+                await self._close_pipeline()
+        except BaseExceptionGroup as group:
+            raise _first_error(group) from group
+        finally:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self.notifier.close()
+            self.state = "stopped"
+            log.info("stopped")
+
+    async def _start_up(self) -> None:
+        t = self.config.timeouts
+        self.notifier.extend_timeout((t.model_load_timeout_ms + t.model_warmup_timeout_ms) / 1000.0 + 10.0,
+                                     "starting: loading the landmark model")
+        started = time.monotonic()
+        open_ = getattr(self.pipeline, "open", None)
+        if open_ is not None:
+            try:
+                async with asyncio.timeout(t.model_load_timeout_ms / 1000.0):
+                    await open_()
+            except TimeoutError:
+                raise InitialisationError(f"loading the landmark model took longer than "
+                                          f"{t.model_load_timeout_ms} ms (timeouts.model_load_timeout_ms)") from None
+        log.info("model loaded in %.0f ms", (time.monotonic() - started) * 1000)
+        self.notifier.extend_timeout(t.camera_open_timeout_ms / 1000.0 + t.model_warmup_timeout_ms / 1000.0 + 10.0,
+                                     "starting: waiting for the camera")
+        if await self.hub.wait_streaming(t.camera_open_timeout_ms / 1000.0):
+            await self._warm_up()
+        else:
+            # Still serve: the PLC gets CAMERA_FAULT with READY clear, and READY comes with the camera.
+            log.error("camera %s gave no frame within %d ms: serving with READY clear until it streams "
+                      "(the model is warmed on its first frame)", self.camera.key, t.camera_open_timeout_ms)
+        self._model_ready = True
+        self.state = "ready" if self.health() is None else "degraded"
+        text = self._status_text()
+        self.notifier.ready(text)
+        log.info("%s", text)
+
+    async def _warm_up(self) -> None:
+        """A few real inferences on a camera frame so the first request does not pay for lazy init."""
+        frame = self.hub.latest
+        carrier = next(iter(self.catalogue), None)
+        if frame is None or carrier is None:
+            return
+        wr = self.config.working_range
+        request = DetectionRequest(carrier.code, Pose((wr.min_depth_mm + wr.max_depth_mm) / 2, 0.0, 0.0), 0)
+        vfc = frame.vehicle_from_camera or self.vehicle_from_camera
+        started = time.monotonic()
+        try:
+            async with asyncio.timeout(self.config.timeouts.model_warmup_timeout_ms / 1000.0):
+                for _ in range(WARMUP_RUNS):
+                    await self._in_pipeline_thread(self.pipeline.process, frame, request, vfc)
+        except TimeoutError:
+            raise InitialisationError(f"model warm-up took longer than "
+                                      f"{self.config.timeouts.model_warmup_timeout_ms} ms "
+                                      f"(timeouts.model_warmup_timeout_ms)") from None
+        except Exception as exc:
+            raise InitialisationError(f"the pipeline fails on a camera frame: {type(exc).__name__}: {exc}") from exc
+        log.info("pipeline warmed up: %d runs in %.0f ms", WARMUP_RUNS, (time.monotonic() - started) * 1000)
+
+    async def _close_pipeline(self) -> None:
+        close = getattr(self.pipeline, "close", None)
+        if close is not None:
+            try:
+                await close()
+            except Exception as exc:  # shutting down anyway; say so
+                log.warning("closing the pipeline failed: %s", exc)
+
+    async def _supervise(self) -> None:
+        """systemd watchdog and status line; probes a failed pipeline until it works again."""
+        interval = self.notifier.watchdog_interval_s
+        tick = min(interval, 1.0) if interval else 1.0
+        last_hb = None
+        last_ping = time.monotonic()
+        last_summary = time.monotonic()
+        last_state = self.state
+        while True:
+            await asyncio.sleep(tick)
+            now = time.monotonic()
+            state = "ready" if self.health() is None else ("pipeline fault" if self._pipeline_down
+                                                           else "camera fault")
+            if state != last_state:
+                self.state = "ready" if state == "ready" else "degraded"
+                self.notifier.status(self._status_text())
+                last_state = state
+            elif now - last_summary >= STATUS_SUMMARY_INTERVAL_S:
+                self.notifier.status(self._status_text())
+                last_summary = now
+            if self._pipeline_down:
+                await self._probe_pipeline()
+            if interval and now - last_ping >= interval:
+                # Ping only while the PLC loop is alive: its heartbeat advances every 100 ms.
+                hb = self.exchange.handshake.response.heartbeat
+                if hb != last_hb:
+                    self.notifier.watchdog()
+                    last_ping = now
+                elif now - last_ping < interval * 2:
+                    log.error("PLC exchange heartbeat stuck at %d: not feeding the systemd watchdog", hb)
+                last_hb = hb
+
+    async def _probe_pipeline(self) -> None:
+        frame = self.hub.latest
+        carrier = next(iter(self.catalogue), None)
+        if frame is None or carrier is None:
+            return
+        request = DetectionRequest(carrier.code, Pose(self.config.working_range.min_depth_mm, 0.0, 0.0), 0)
+        try:
+            await self._in_pipeline_thread(self.pipeline.process, frame, request,
+                                           frame.vehicle_from_camera or self.vehicle_from_camera)
+        except Exception:
+            await asyncio.sleep(PIPELINE_PROBE_INTERVAL_S)
+            return
+        self._pipeline_failures = 0
+        self._pipeline_down = False
+        log.info("pipeline works again: READY follows the camera")
+
+    # ------------------------------------------------------------------- serving
+    def health(self) -> ResultCode | None:
+        """None when the appliance can serve, else the code requests get at once (polled by the exchange)."""
+        if not self._model_ready or self._pipeline_down:
+            return ResultCode.INTERNAL_ERROR
+        if not self.hub.streaming:
+            return ResultCode.CAMERA_FAULT
+        return None
+
+    async def detect(self, request: DetectionRequest, arrived_s: float) -> DetectionResult:
+        """Answer one request (or one continuous update) from a frame captured after ``arrived_s``."""
+        fault = self.health()
+        if fault is not None:
+            return self._finish(request, DetectionResult(fault, detail="appliance cannot serve"), None)
+        new_request = request.request_id != self._last_logged_id
+        if new_request and self.request_log is not None:
+            self._last_logged_id = request.request_id
+            # The log writes and flushes a line: do it in the pipeline thread, in order, off the loop.
+            self._executor.submit(self._log_request, request, arrived_s)  # type: ignore[union-attr]
+        try:
+            frame = await self.hub.frame_after(arrived_s, self.config.timeouts.camera_frame_timeout_ms / 1000.0)
+        except OperationTimeout as exc:
+            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None)
+        except OperationError as exc:
+            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None)
+        vfc = frame.vehicle_from_camera or self.vehicle_from_camera
+        try:
+            result = await self._in_pipeline_thread(self.pipeline.process, frame, request, vfc)
+        except Exception as exc:  # the request gets INTERNAL_ERROR; a pipeline failing repeatedly is "down"
+            self._pipeline_failures += 1
+            if self._pipeline_failures == 1:
+                log.exception("pipeline failed on request %d", request.request_id)
+            if self._pipeline_failures >= PIPELINE_FAILURES_DOWN and not self._pipeline_down:
+                self._pipeline_down = True
+                log.error("pipeline failed %d times in a row: READY cleared, requests get INTERNAL_ERROR "
+                          "until a probe inference succeeds", self._pipeline_failures)
+            result = DetectionResult(ResultCode.INTERNAL_ERROR, detail=f"{type(exc).__name__}: {exc}")
+            return self._finish(request, result, frame, vfc)
+        self._pipeline_failures = 0
+        age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
+        result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms)
+        return self._finish(request, result, frame, vfc)
+
+    async def _in_pipeline_thread(self, fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+
+    def _log_request(self, request: DetectionRequest, arrived_s: float) -> None:
+        try:
+            self.request_log.log(request, arrived_s)  # type: ignore[union-attr]
+        except Exception as exc:  # a full disk must not stop the appliance from answering
+            log.warning("request log: %s", exc)
+
+    def _finish(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None,
+                vfc: RigidTransform | None = None) -> DetectionResult:
+        new = request.request_id != self._last_recorded_id or not request.continuous
+        self._last_recorded_id = request.request_id
+        self.stats.record(request, result, new_request=new)
+        if new or not result.valid:
+            log.info("request %d type %d -> %s%s", request.request_id, request.carrier_type, result.code.name,
+                     f" ({result.detail})" if result.detail and not result.valid else "")
+        if self.images is not None and frame is not None:
+            self.images.submit(ImageJob(frame, request, result, self.catalogue.by_code(request.carrier_type),
+                                        vfc or self.vehicle_from_camera, envelope=self.config.envelope))
+        if self.observer is not None:
+            self.observer(request, result, frame)
+        return result
+
+    # ---------------------------------------------------------------- reporting
+    def _image_written(self) -> None:
+        self.stats.images_written += 1
+
+    def _image_dropped(self) -> None:
+        self.stats.images_dropped += 1
+
+    def _status_text(self) -> str:
+        pct = self.stats.latency_percentiles()
+        p50 = pct.get("p50_ms")
+        latency = f", p50 {p50:.1f} ms" if p50 is not None else ""
+        fault = self.health()
+        head = "ready" if fault is None else f"not ready ({fault.name})"
+        return (f"{head}: PLC {self.link.key} {'connected' if self.link.connected else 'not connected'}, "
+                f"camera {self.camera.key} {'streaming' if self.hub.streaming else 'down'}, "
+                f"{self.stats.requests_total} requests{latency}")
+
+    def status(self) -> dict[str, Any]:
+        """What the status endpoint serves (JSON-able)."""
+        fault = self.health()
+        response = self.exchange.handshake.response
+        age = self.hub.last_frame_age_s()
+        return {
+            "version": __version__,
+            "state": self.state,
+            "ready": fault is None,
+            "fault": None if fault is None else fault.name,
+            "uptime_s": round(self.stats.uptime_s(), 1),
+            "plc": {"plugin": self.link.key, "connected": bool(self.link.connected),
+                    "status_bits": [name for name in ("READY", "BUSY", "DONE", "VALID", "FAULT")
+                                    if response.status & getattr(StatusBits, name)],
+                    "response_id": response.response_id, "result_seq": response.result_seq,
+                    "heartbeat": response.heartbeat, "exchange": dataclasses.asdict(self.exchange.stats)},
+            "camera": {"plugin": self.camera.key, "streaming": self.hub.streaming, "frames": self.hub.frames,
+                       "faults": self.hub.faults, "last_error": self.hub.last_error or None,
+                       "last_frame_age_ms": None if age is None else round(age * 1000, 1)},
+            "model": {"ready": self._model_ready and not self._pipeline_down, "plugin": self.config.detector.plugin,
+                      "path": str(self.config.detector.model_path)},
+            "requests_total": self.stats.requests_total,
+            "results_by_code": {k: v for k, v in self.stats.results_by_code.items() if v},
+            "latency": self.stats.latency_percentiles(),
+            "images": {"enabled": self.images is not None,
+                       "directory": str(self.images.directory) if self.images else None,
+                       "written": self.stats.images_written, "dropped": self.stats.images_dropped},
+            "last_results": [r.to_json() for r in reversed(self.stats.last_results)],
+        }
+
+
+def _first_error(group: BaseExceptionGroup) -> BaseException:
+    """The exception a TaskGroup failure is about (not the cancellations it caused)."""
+    for exc in group.exceptions:
+        if isinstance(exc, BaseExceptionGroup):
+            return _first_error(exc)
+        if not isinstance(exc, asyncio.CancelledError):
+            return exc
+    return group

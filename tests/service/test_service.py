@@ -1,0 +1,122 @@
+"""The service end to end over real loopback Modbus: single shot, continuous, faults, shutdown."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from appliance.domain import Pose, ResultCode
+from appliance.plc.link import StatusBits
+
+from service_parts import STAND_IN_DELTA, PatternCamera, StandInPipeline, make_config, ready, running_service
+
+
+async def test_single_shot_request_gets_a_pose_from_a_frame_after_it(known_type):
+    pipeline = StandInPipeline()
+    async with running_service(pipeline=pipeline) as (service, plc, _):
+        block = await plc.single_shot(known_type, Pose(1500.0, 50.0, 2.0))
+        assert block.result_code == ResultCode.OK
+        assert block.status & StatusBits.VALID and block.status & StatusBits.READY
+        assert block.depth == pytest.approx(1500.0 + STAND_IN_DELTA.depth_mm)
+        assert block.offset == pytest.approx(50.0 + STAND_IN_DELTA.offset_mm)
+        assert block.yaw == pytest.approx(2.0 + STAND_IN_DELTA.yaw_deg)
+        assert 0 < block.processing_ms < 5000  # 0.1 ms units: capture to result written
+        assert service.stats.requests_total == 1
+        status = service.status()
+        assert status["ready"] and status["plc"]["connected"] and status["camera"]["streaming"]
+        assert status["last_results"][0]["code"] == "OK"
+
+
+async def test_bad_and_unknown_requests_are_answered_at_once(known_type):
+    async with running_service() as (service, plc, _):
+        block = await plc.single_shot(known_type, Pose(math.nan, 0.0, 0.0))
+        assert block.result_code == ResultCode.BAD_REQUEST and not block.status & StatusBits.VALID
+        assert math.isnan(block.depth)
+        block = await plc.single_shot(60000, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.UNKNOWN_CARRIER_TYPE
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.OK
+
+
+async def test_continuous_mode_follows_the_camera_rate_without_queueing(known_type):
+    pipeline = StandInPipeline()
+    async with running_service(pipeline=pipeline, camera=PatternCamera()) as (service, plc, _):
+        await plc.request(known_type, Pose(1500.0, 0.0, 0.0), continuous=True)
+        first = await plc.wait(lambda b: b.status & StatusBits.DONE and b.result_code == ResultCode.OK)
+        await asyncio.sleep(0.5)
+        await plc.beat()
+        await asyncio.sleep(0.5)
+        await plc.beat()
+        last = await plc.side.read_response()
+        updates = (last.result_seq - first.result_seq) & 0xFFFF
+        # 30 fps for about a second: one result per new frame, never more than frames.
+        assert 20 <= updates <= 33, updates
+        assert last.status & StatusBits.DONE and last.status & StatusBits.VALID
+        assert last.frame_age_ms < 40  # newest frame: no backlog
+        frames = pipeline.frames[-updates:]
+        assert len(set(frames)) == len(frames)  # each frame used at most once
+        await plc.clear()
+        await plc.wait(lambda b: not b.status & StatusBits.DONE)
+
+
+async def test_camera_unplugged_clears_ready_answers_camera_fault_and_recovers(known_type):
+    camera = PatternCamera()
+    async with running_service(camera=camera) as (service, plc, _):
+        camera.unplugged.set()
+        block = await plc.wait(lambda b: not ready(b) and b.status & StatusBits.FAULT)
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.CAMERA_FAULT and not block.status & StatusBits.VALID
+        assert service.status()["camera"]["streaming"] is False
+        camera.unplugged.clear()
+        await plc.wait(ready)
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.OK and block.status & StatusBits.VALID
+        assert camera.opens >= 2 and service.hub.faults == 1
+
+
+async def test_failing_pipeline_answers_internal_error_then_recovers(known_type):
+    pipeline = StandInPipeline()
+    async with running_service(pipeline=pipeline) as (service, plc, _):
+        pipeline.fail = True
+        for _ in range(3):
+            block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+            assert block.result_code == ResultCode.INTERNAL_ERROR
+        await plc.wait(lambda b: not ready(b))
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.INTERNAL_ERROR
+        pipeline.fail = False
+        await plc.wait(ready, timeout_s=10)
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.OK
+
+
+async def test_plc_restart_mid_run_leaves_the_service_answering(known_type):
+    async with running_service() as (service, plc, _):
+        assert (await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))).result_code == ResultCode.OK
+        port = plc.side.port
+        await plc.side.close()  # the PLC goes away ...
+        await asyncio.sleep(0.3)
+        assert not service.link.connected
+        from plugins.plc.modbus_plc import ModbusPlcServer
+
+        plc.side = ModbusPlcServer({"role": "client", "host": "127.0.0.1", "port": port})
+        await plc.side.open()  # ... and comes back on the same port
+        await plc.wait(ready, timeout_s=10)
+        block = await plc.single_shot(known_type, Pose(1600.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.OK and block.depth == pytest.approx(1603.0)
+
+
+async def test_stop_leaves_ready_clear_and_no_request_half_answered(known_type):
+    pipeline = StandInPipeline()
+    pipeline.delay_s = 0.2  # the request is in flight when the stop comes
+    async with running_service(pipeline=pipeline) as (service, plc, task):
+        rid = await plc.request(known_type, Pose(1500.0, 0.0, 0.0))
+        await plc.wait(lambda b: b.status & StatusBits.BUSY)
+        service.stop()
+        await asyncio.wait_for(task, 10)
+        block = await plc.side.read_response()
+        assert not block.status & (StatusBits.READY | StatusBits.BUSY | StatusBits.VALID)
+        assert block.response_id == rid and block.result_code == ResultCode.INTERNAL_ERROR
+        assert math.isnan(block.depth) and pipeline.closed
