@@ -1,0 +1,129 @@
+"""``carrier-appliance train``: train the landmark network and export it to ONNX (extra [train]).
+
+One command retrains from scratch, including for a carrier type just added by YAML:
+``carrier-appliance train --generate 12000 --seed 1 --out runs/landmarks`` generates training
+(seed S) and validation (seed S+1) data with the synthetic generator for every catalogue type,
+then trains; ``DATASET[:SPLIT]`` arguments train on existing BOP-layout datasets instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from appliance.catalogue import load_catalogue
+from appliance.errors import ApplianceError, PluginUnavailable
+
+log = logging.getLogger(__name__)
+
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data" / "models"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("datasets", nargs="*", metavar="DATASET[:SPLIT]", help="training data (split default: train)")
+    p.add_argument("--val", action="append", default=[], metavar="DATASET[:SPLIT]",
+                   help="validation data (default: split 'val' of the first dataset)")
+    p.add_argument("--generate", type=int, metavar="N", help="first generate N training frames (and N/10 validation "
+                   "frames) of every catalogue type with the synthetic generator, under OUT/data")
+    p.add_argument("--seed", type=int, default=1, help="generator seed of the training data; validation uses seed+1")
+    p.add_argument("--types", nargs="+", help="carrier types to generate (default: all of the catalogue)")
+    p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
+    p.add_argument("--out", type=Path, default=Path("runs/landmarks"), help="run folder: checkpoints, curves, ONNX")
+    p.add_argument("--name", default="landmarks", help="model file name (without .onnx)")
+    p.add_argument("--head", choices=("heatmap", "regression"), default="heatmap",
+                   help="heatmap + soft-argmax (shipped) or the study's fully connected regression")
+    p.add_argument("--no-colour", action="store_true", help="ablation: depth branch only")
+    p.add_argument("--no-depth", action="store_true", help="ablation: colour branch only")
+    p.add_argument("--channels", type=int, default=16, help="base filter count")
+    p.add_argument("--epochs", type=int, default=20)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--variants", type=int, default=4, help="cached crops per frame (expected pose re-sampled)")
+    p.add_argument("--limit", type=int, help="use at most this many frames per training dataset")
+    p.add_argument("--val-limit", type=int, default=400, help="validation frames used")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--cache-dir", type=Path, help="where cropped samples are cached (default OUT/cache)")
+    p.add_argument("--ship", action="store_true", help="copy the exported model and sidecar to appliance/data/models/")
+
+
+def _split(arg: str, default: str) -> tuple[str, str]:
+    root, sep, split = arg.rpartition(":")
+    if sep and root and "/" not in split:
+        return root, split
+    return arg, default
+
+
+def _generator_info(root: Path) -> dict:
+    for name in ("synth.json", "generator.json"):
+        p = root / name
+        if p.is_file():
+            try:
+                return json.loads(p.read_text(encoding="utf-8"))
+            except (OSError, json.JSONDecodeError):
+                return {}
+    return {}
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        from appliance.training.loop import TrainConfig, train
+    except ModuleNotFoundError as exc:
+        raise PluginUnavailable(f"training needs the Python package {exc.name!r}: pip install "
+                                f"'carrier-appliance[train]' (torch CPU 2.13.0, onnx, matplotlib)") from exc
+    catalogue = load_catalogue(args.catalogue)
+    train_sets = [_split(d, "train") for d in args.datasets]
+    val_sets = [_split(d, "val") for d in args.val]
+    provenance: dict = {"command": " ".join(["carrier-appliance", *sys.argv[2:]]) if sys.argv[1:2] == ["train"]
+                        else "carrier-appliance train"}
+    if args.generate:
+        from appliance.synth.generator import generate
+
+        data = args.out / "data"
+        types = args.types or catalogue.names()
+        for split, n, seed in (("train", args.generate, args.seed), ("val", max(args.generate // 10, 50), args.seed + 1)):
+            t0 = time.monotonic()
+            log.info("generating %d %s frames (seed %d, types %s) into %s", n, split, seed, ", ".join(types), data)
+            generate(data, n, seed, split, types, catalogue=catalogue)
+            log.info("generated %s in %.0f s", split, time.monotonic() - t0)
+            provenance[f"generated_{split}"] = {"frames": n, "seed": seed, "types": types,
+                                                "seconds": round(time.monotonic() - t0, 1)}
+        train_sets = [(str(data), "train")]
+        val_sets = val_sets or [(str(data), "val")]
+    if not train_sets:
+        raise ApplianceError("train: give DATASET[:SPLIT] arguments or --generate N")
+    if not val_sets:
+        val_sets = [(train_sets[0][0], "val")]
+    for root, _ in train_sets + val_sets:
+        if not Path(root).is_dir():
+            raise ApplianceError(f"train: dataset folder {root} does not exist")
+    gen = _generator_info(Path(train_sets[0][0]))
+    if gen:
+        provenance["generator"] = gen
+    cfg = TrainConfig(train=train_sets, val=val_sets, out_dir=str(args.out), model_name=args.name, head=args.head,
+                      channels=args.channels, use_colour=not args.no_colour, use_depth=not args.no_depth,
+                      epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, variants=args.variants,
+                      limit=args.limit, val_limit=args.val_limit, seed=args.seed, threads=args.threads,
+                      max_minutes=args.max_minutes, resume=args.resume,
+                      cache_dir=str(args.cache_dir) if args.cache_dir else None, provenance=provenance)
+    result = train(cfg, catalogue)
+    t = result["training"]
+    print(f"model: {result['onnx']} (sha256 {result['sha256']})")
+    print(f"trained on {t['frames']} frames for {t['epochs_run']} epochs in {t['wall_s'] / 60:.1f} min "
+          f"({t['total_s_including_cropping'] / 60:.1f} min with cropping); best validation mean "
+          f"{t['validation']['val_mean_px']:.3f} crop px; torch vs onnxruntime max difference "
+          f"{t['equivalence']['max_point_diff_px']:.1e} px")
+    if args.ship:
+        SHIPPED_DIR.mkdir(parents=True, exist_ok=True)
+        src = Path(result["onnx"])
+        for f in (src, src.with_suffix(".json")):
+            shutil.copy2(f, SHIPPED_DIR / f.name)
+        print(f"shipped to {SHIPPED_DIR}; write the model card with: carrier-appliance eval-landmarks TEST_DATASET "
+              f"--split test --card")
+    return 0

@@ -1,0 +1,135 @@
+"""``onnx`` detector: the two-branch landmark network run with onnxruntime (never torch).
+
+Passes, at most ``max_passes``:
+1. the envelope crop of the expected pose (the whole placement envelope plus margin);
+2. when a corner comes out near the crop border or with low confidence (the carrier lies at
+   or beyond the envelope's edge), the same window again, centred on that prediction;
+3. a tight refinement crop around the prediction, which sees the face at a higher resolution.
+The model's json sidecar supplies the input spec, so preprocessing is exactly that of training.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from appliance.catalogue import CarrierType
+from appliance.detector import LandmarkDetector
+from appliance.domain import Landmarks, Pose, RGBDFrame
+from appliance.errors import ModelError, OperationError
+from appliance.geometry import RigidTransform
+from appliance.landmarks import preprocessing as pp
+from appliance.landmarks.model_files import OUTPUT_NAMES, ModelInfo, check_session_io, read_model_info
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[2] / "appliance" / "data" / "models" / "landmarks.onnx"
+
+
+class Options(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model_path: Path = Field(DEFAULT_MODEL, description="Landmark model (ONNX) with its json sidecar next to it; "
+                             "default: the shipped appliance/data/models/landmarks.onnx.")
+    max_passes: int = Field(3, ge=1, le=6, description="Most network passes per frame (first, re-centred, refinement).")
+    refine: bool = Field(True, description="End with a tight refinement pass around the prediction.")
+    recrop_confidence: float = Field(0.25, ge=0, le=1, description="A pass whose lowest landmark confidence is "
+                                     "below this is re-run centred on its prediction.")
+    border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
+                                   "the crop size of its border is re-run centred on its prediction.")
+    intra_op_threads: int = Field(2, ge=1, le=64, description="onnxruntime threads within an operator (2-core PC: 2).")
+    warmup_runs: int = Field(5, ge=0, le=100, description="Inference runs on a blank input at load().")
+    check_hash: bool = Field(True, description="Refuse a model whose sha256 differs from its sidecar's.")
+
+
+class OnnxLandmarkDetector(LandmarkDetector):
+    key: ClassVar[str] = "onnx"
+    Options: ClassVar[type[BaseModel]] = Options
+
+    def __init__(self, options: Options | dict | None = None) -> None:
+        if options is None:
+            options = Options()
+        elif isinstance(options, dict):
+            options = Options.model_validate(options)
+        super().__init__(options)
+        self.options: Options = options
+        self._session = None
+        self.info: ModelInfo | None = None
+        self.last_passes = 0
+
+    def load(self) -> None:
+        import onnxruntime as ort
+
+        o = self.options
+        info = read_model_info(o.model_path, check_hash=o.check_hash)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = o.intra_op_threads
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # threads that spin between runs burn the second core the rest of the pipeline needs
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        try:
+            session = ort.InferenceSession(str(o.model_path), so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for a bad graph
+            raise ModelError(f"landmark model {o.model_path}: onnxruntime cannot load it: {exc}") from exc
+        check_session_io(session, info)
+        self._session, self.info = session, info
+        spec = info.spec
+        blank = {"colour": np.zeros((1, 3, spec.height, spec.width), np.float32),
+                 "depth": np.zeros((1, 2, spec.height, spec.width), np.float32),
+                 "geometry": np.full((1, 2), 0.5, np.float32)}
+        t0 = time.perf_counter()
+        for _ in range(o.warmup_runs):
+            session.run(list(OUTPUT_NAMES), blank)
+        log.info("landmark model %s loaded (%s head, %dx%d input, sha256 %s), warm-up %.1f ms",
+                 o.model_path.name, info.network.get("head"), spec.width, spec.height, info.sha256[:12],
+                 (time.perf_counter() - t0) * 1000.0)
+
+    async def close(self) -> None:
+        self._session = None
+
+    def _run(self, inp: pp.NetInput) -> tuple[np.ndarray, np.ndarray]:
+        feed = {"colour": inp.colour[None], "depth": inp.depth[None], "geometry": inp.geometry[None]}
+        try:
+            points, confidence = self._session.run(list(OUTPUT_NAMES), feed)
+        except Exception as exc:
+            raise OperationError(f"landmark inference failed: {exc}") from exc
+        return points[0].astype(np.float64), confidence[0].astype(np.float64)
+
+    def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
+               vehicle_from_camera: RigidTransform) -> Landmarks:
+        if self._session is None or self.info is None:
+            raise OperationError("landmark detector used before load()")
+        o, spec = self.options, self.info.spec
+        c2v = vehicle_from_camera.inverse()
+        color, depth_mm = frame.color, frame.depth_mm()
+        intr = frame.intrinsics
+        ref = pp.reference_depth_mm(carrier, expected, c2v)
+        prior = pp.project_clamped(intr, pp.face_corners_camera(carrier, expected, c2v))
+        crop = pp.Crop.around(pp.envelope_box(carrier, expected, c2v, intr, spec), spec.width, spec.height)
+        inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, prior, spec)
+        pts, conf = self._run(inp)
+        uv = crop.to_image(pts)
+        passes = 1
+        # misplaced beyond what the window covers: look again where the corners seem to be
+        while passes < o.max_passes - (1 if o.refine else 0) and (
+                conf.min() < o.recrop_confidence or pp.near_border(pts, crop, o.border_fraction)):
+            crop = pp.recentred_crop(crop, uv)
+            inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, prior, spec)
+            pts, conf = self._run(inp)
+            uv = crop.to_image(pts)
+            passes += 1
+        if o.refine and passes < o.max_passes:
+            crop = pp.refine_crop(uv, spec)
+            inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, uv, spec)
+            pts, conf = self._run(inp)
+            uv = crop.to_image(pts)
+            passes += 1
+        self.last_passes = passes
+        return Landmarks(uv.astype(np.float64), np.clip(conf, 0.0, 1.0))

@@ -1,0 +1,113 @@
+"""The onnx detector plugin: loader checks, passes on a frame, no torch on the runtime path."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from appliance import registry
+from appliance.domain import Landmarks, Pose
+from appliance.errors import ModelError
+from plugins.detectors.onnx_landmarks import DEFAULT_MODEL, OnnxLandmarkDetector, Options
+
+from .tinyframes import intrinsics, render
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _copy_model(src: Path, dst_dir: Path) -> Path:
+    dst = dst_dir / src.name
+    shutil.copy2(src, dst)
+    shutil.copy2(src.with_suffix(".json"), dst.with_suffix(".json"))
+    return dst
+
+
+def test_registry_finds_the_plugin_and_its_options():
+    cls = registry.load("detectors", "onnx")
+    assert cls is OnnxLandmarkDetector and cls.Options is Options
+    assert Options().model_path == DEFAULT_MODEL
+    with pytest.raises(ValueError):
+        Options.model_validate({"max_passes": 0})
+
+
+def test_loader_refuses_an_altered_model(tiny_model, tmp_path):
+    path = _copy_model(Path(tiny_model[0]["onnx"]), tmp_path)
+    with open(path, "ab") as f:
+        f.write(b"\0")
+    det = OnnxLandmarkDetector({"model_path": path})
+    with pytest.raises(ModelError, match="sha256 is .* but landmarks.json says"):
+        det.load()
+
+
+def test_loader_refuses_a_model_whose_input_shape_differs_from_its_spec(tiny_model, tmp_path):
+    path = _copy_model(Path(tiny_model[0]["onnx"]), tmp_path)
+    side = path.with_suffix(".json")
+    doc = json.loads(side.read_text())
+    doc["input_spec"]["width"] = 160
+    side.write_text(json.dumps(doc))
+    det = OnnxLandmarkDetector({"model_path": path})
+    with pytest.raises(ModelError, match=r"input 'colour' has shape \(batch, 3, 128, 128\) but the input spec "
+                                         r"needs \(batch, 3, 128, 160\)"):
+        det.load()
+
+
+def test_loader_names_a_missing_model_or_sidecar(tiny_model, tmp_path):
+    with pytest.raises(ModelError, match="does not exist"):
+        OnnxLandmarkDetector({"model_path": tmp_path / "nope.onnx"}).load()
+    path = tmp_path / "landmarks.onnx"
+    shutil.copy2(tiny_model[0]["onnx"], path)
+    with pytest.raises(ModelError, match="sidecar landmarks.json .* is missing"):
+        OnnxLandmarkDetector({"model_path": path}).load()
+
+
+@pytest.mark.parametrize("max_passes,refine,want", [(1, True, 1), (2, True, 2), (3, False, None)])
+def test_detect_on_a_frame_gives_image_landmarks(tiny_model, catalogue, max_passes, refine, want):
+    det = OnnxLandmarkDetector({"model_path": tiny_model[0]["onnx"], "max_passes": max_passes, "refine": refine})
+    det.load()
+    ct = catalogue.get("klt_6280") if catalogue.by_name("klt_6280") else list(catalogue)[0]
+    frame, v_from_c, _ = render(ct, Pose(2100.0, 80.0, 4.0), intrinsics(), np.random.default_rng(2))
+    lm = det.detect(frame, ct, Pose(2000.0, 0.0, 0.0), v_from_c)
+    assert isinstance(lm, Landmarks)
+    assert np.all(np.isfinite(lm.points)) and np.all((lm.confidence >= 0) & (lm.confidence <= 1))
+    if want is not None:
+        assert det.last_passes == want
+    else:
+        assert 1 <= det.last_passes <= max_passes  # re-centred passes only, bounded
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no shipped model yet")
+def test_shipped_models_load_with_their_hash_and_shape():
+    for name in ("landmarks.onnx", "landmarks_paper.onnx"):
+        det = OnnxLandmarkDetector({"model_path": DEFAULT_MODEL.parent / name, "warmup_runs": 1})
+        det.load()
+        assert det.info is not None and det.info.sha256
+
+
+def test_runtime_path_never_imports_torch(tiny_model, catalogue):
+    code = textwrap.dedent(f"""
+        import sys
+        import numpy as np
+        from appliance.catalogue import load_catalogue
+        from appliance.domain import Pose
+        from appliance import registry
+        from tests.landmarks.tinyframes import intrinsics, render
+        cls = registry.load("detectors", "onnx")
+        det = cls({{"model_path": {str(tiny_model[0]["onnx"])!r}}})
+        det.load()
+        ct = list(load_catalogue())[0]
+        frame, v, _ = render(ct, Pose(2000.0, 0.0, 0.0), intrinsics(), np.random.default_rng(0))
+        det.detect(frame, ct, Pose(2000.0, 0.0, 0.0), v)
+        bad = sorted(m for m in sys.modules if m == "torch" or m.startswith(("torch.", "appliance.training")))
+        print("IMPORTED", bad)
+        sys.exit(1 if bad else 0)
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "IMPORTED []" in proc.stdout
