@@ -18,12 +18,14 @@ from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator,
                       model_validator)
+from pydantic_core import PydanticCustomError, ValidationError
 
 from appliance import registry
 from appliance.catalogue import DEFAULT_CATALOGUE_DIR
 from appliance.domain import Pose
 from appliance.errors import ConfigError, PluginUnavailable
 from appliance.geometry import CameraMounting, RigidTransform
+from appliance.plc.handshake import HandshakeSettings
 from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.yamlio import LocatedYaml, read_located, validate_located
 
@@ -82,6 +84,11 @@ def _parents(module: str) -> set[str]:
     return {".".join(parts[:n]) for n in range(1, len(parts) + 1)}
 
 
+def _problem(loc: tuple[str | int, ...], message: str) -> ValidationError:
+    return ValidationError.from_exception_data("config", [
+        {"type": PydanticCustomError("config", "{msg}", {"msg": message}), "loc": loc, "input": None}])
+
+
 def plugin_options_model(kind: str, key: str) -> type[BaseModel]:
     klass = plugin_class(kind, key)
     model = getattr(klass, "Options", None)
@@ -113,7 +120,13 @@ class _PluginSection(_Section):
         model = plugin_options_model(cls.kind, key)
         if isinstance(value, model):
             return value
-        return model.model_validate({} if value is None else value, context=info.context)
+        value = {} if value is None else value
+        if "model_path" in info.data and "model_path" in model.model_fields and isinstance(value, dict):
+            # The detector section names the model once, at detector.model_path (resolved from the file).
+            if "model_path" in value:
+                raise _problem(("model_path",), "set the model file at detector.model_path")
+            value = {**value, "model_path": info.data["model_path"]}
+        return model.model_validate(value, context=info.context)
 
 
 _OPTIONS_DESCRIPTION = ("Options of the chosen plugin, validated by that plugin's own `Options` model "
@@ -157,6 +170,22 @@ class PlcSettings(_PluginSection):
     plugin: str = Field("modbus", validate_default=True, description="PLC protocol plugin: modbus or opcua "
                                               "(or a third-party key from entry point group carrier_appliance.plc).")
     options: Any = Field(default_factory=dict, validate_default=True, description=_OPTIONS_DESCRIPTION)
+    handshake: HandshakeSettings = Field(default_factory=dict, validate_default=True,
+                                         description="Request timeout, PLC watchdog and heartbeat of the handshake.")
+
+    @field_validator("handshake", mode="before")
+    @classmethod
+    def _one_working_range(cls, value: Any) -> Any:
+        # HandshakeSettings carries a working range of its own; the top-level `working_range` is the
+        # one that applies (appliance/service.py), so a second one here would be silently ignored.
+        if isinstance(value, dict) and "working_range" in value:
+            raise _problem(("working_range",), "set the working range at the top-level key `working_range`")
+        return value
+
+
+# Keys of the models that the file may not set (see PlcSettings._one_working_range).
+NOT_IN_FILE: dict[str, Any] = {"plc": {"handshake": {"working_range"}}}
+NOT_IN_FILE_KEYS = ("plc.handshake.working_range", "detector.options.model_path")
 
 
 class DetectorSettings(_PluginSection):
@@ -329,4 +358,7 @@ def config_to_yaml(config: AppConfig) -> str:
     """The configuration as YAML that load_config reads back to an equal configuration."""
     import yaml
 
-    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False, allow_unicode=True)
+    data = config.model_dump(mode="json", exclude=NOT_IN_FILE)
+    if "model_path" in data["detector"]["options"]:
+        del data["detector"]["options"]["model_path"]  # it is detector.model_path
+    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)

@@ -22,7 +22,7 @@ from pydantic.json_schema import models_json_schema
 from pydantic_core import PydanticUndefined
 
 from appliance import registry
-from appliance.config import PLUGIN_SECTIONS, AppConfig, _PluginSection, plugin_options_model
+from appliance.config import NOT_IN_FILE_KEYS, PLUGIN_SECTIONS, AppConfig, _PluginSection, plugin_options_model
 
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "configuration.md"
 
@@ -156,7 +156,7 @@ def _cell(text: str) -> str:
 def _table(model: type[BaseModel], path: str) -> list[str]:
     rows = ["| key | type | default | description |", "|---|---|---|---|"]
     for name, field in model.model_fields.items():
-        if _is_section(field):
+        if _is_section(field) or f"{path}{name}" in NOT_IN_FILE_KEYS:
             continue
         kind = _type_name(field.annotation)
         bounds = _constraints(field)
@@ -168,7 +168,7 @@ def _table(model: type[BaseModel], path: str) -> list[str]:
 
 def _sections(model: type[BaseModel], path: str, level: int, out: list[str]) -> None:
     for name, field in model.model_fields.items():
-        if not _is_section(field):
+        if not _is_section(field) or f"{path}{name}" in NOT_IN_FILE_KEYS:
             continue
         sub = field.annotation
         assert isinstance(sub, type)

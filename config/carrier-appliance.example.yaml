@@ -39,6 +39,14 @@ camera:
 plc:
   plugin: modbus
   options: {}
+  # The handshake of docs/plc-interface.md: a request not answered within
+  # request_timeout_ms ends with TIMEOUT; a continuous request stops with FAULT
+  # when plc_heartbeat stays unchanged for watchdog_ms; the appliance's own
+  # heartbeat counts up every heartbeat_ms.
+  handshake:
+    request_timeout_ms: 500
+    watchdog_ms: 2000
+    heartbeat_ms: 100
 
 # --- Landmark detector -------------------------------------------------------
 # Finds the four corners of the carrier's front face. model_path defaults to the
@@ -74,39 +82,25 @@ working_range:
 
 # --- Pose estimator ----------------------------------------------------------
 # How depth, offset and yaw are computed from the landmarks, the depth image and
-# the carrier geometry. The defaults suit the D455; change them only with an
-# evaluation run (carrier-appliance eval) to compare.
-pose:
-  reference_region_shrink_mm: 10.0
-  min_valid_depth_mm: 200.0
-  max_valid_depth_mm: 8000.0
-  plane_ransac_iterations: 64
-  plane_inlier_distance_mm: 12.0
-  plane_max_points: 4000
-  edge_refinement: true
-  edge_search_mm: 40.0
-  pnp_cross_check: true
-  random_seed: 0
+# the carrier geometry: reference region shrink, plane fit (RANSAC iterations,
+# inlier distance), edge refinement, the PnP cross-check. The defaults suit the
+# D455; every key and its default is in docs/configuration.md. Change them only
+# with an evaluation run (carrier-appliance eval) to compare, for example:
+#   pose: {plane_ransac_iterations: 128}
+pose: {}
 
 # --- Validity checks ---------------------------------------------------------
-# A pose is flagged VALID only when every check passes: a wrong valid pose drives
-# forks into a pallet. Loosening these trades refusals for risk.
-validity:
-  min_landmark_confidence: 0.5
-  face_width_tolerance_mm: 40.0
-  face_width_tolerance_pct: 5.0
-  face_height_tolerance_mm: 30.0
-  face_height_tolerance_pct: 10.0
-  max_plane_residual_mm: 15.0
-  min_inlier_share: 0.6
-  min_depth_coverage: 0.3
-  max_disagreement_mm: 30.0
-  max_disagreement_deg: 3.0
-  min_separation_mm: 100.0
+# A pose is flagged VALID only when every check passes: landmark confidence, the
+# measured face size against the catalogue, plane residual and inlier share, depth
+# coverage, agreement between independent estimates, separation from a second
+# carrier. A wrong valid pose drives forks into a pallet: loosening these trades
+# refusals for risk. Keys and defaults: docs/configuration.md, for example
+#   validity: {min_landmark_confidence: 0.6}
+validity: {}
 
 # --- Timeouts ----------------------------------------------------------------
-# The appliance's own time limits. The PLC request timeout (500 ms) and watchdog
-# (2 s) belong to the PLC handshake.
+# The appliance's own time limits (the PLC request timeout and watchdog are in
+# plc.handshake).
 timeouts:
   camera_open_timeout_ms: 10000
   camera_frame_timeout_ms: 1000
