@@ -1,0 +1,141 @@
+"""Camera ``dataset``: the images of a BOP-layout dataset folder, in order, through DatasetReader.
+
+Each frame carries the dataset's camera mounting (``vehicle_from_camera``)
+and a frame number that is the image's position in the folder (unique across
+scenes and splits); ``ground_truth_for(frame_number)`` gives its carriers,
+request and target landmarks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from typing import ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from appliance.camera import CameraSource
+from appliance.catalogue import load_catalogue
+from appliance.config import ConfigPath
+from appliance.dataset import DatasetReader, SampleRef
+from appliance.domain import RGBDFrame
+from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
+from appliance.recording import FrameGroundTruth
+from plugins.cameras._common import GroundTruthStore, Pacer
+
+log = logging.getLogger(__name__)
+
+
+class Options(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    path: ConfigPath = Field(description="Dataset folder in the BOP carrier layout (shared/spec/dataset-format.md).")
+    split: str | None = Field(None, min_length=1, description="Only this split (e.g. test); none: every split "
+                                                              "in name order.")
+    loop: bool = Field(True, description="Start again at the first image after the last one.")
+    fps: float = Field(0.0, ge=0, le=1000, description="Frames per second; 0: as fast as they can be read.")
+    catalogue_dir: ConfigPath | None = Field(None, description="Carrier type folder the dataset's carriers.json "
+                                                               "names refer to; none: the built-in catalogue.")
+
+
+class DatasetCamera(CameraSource):
+    key: ClassVar[str] = "dataset"
+    Options: ClassVar[type[Options]] = Options
+
+    def __init__(self, options: Options) -> None:
+        super().__init__(options)
+        self._lock = threading.Lock()
+        self._reader: DatasetReader | None = None
+        self._refs: list[SampleRef] = []
+        self._next = 0
+        self._pending: RGBDFrame | None = None
+        self._pacer = Pacer()
+        self._gt = GroundTruthStore()
+        self._open = False
+        self._ended = False
+        self.loops = 0
+
+    async def open(self) -> None:
+        await asyncio.to_thread(self._open_blocking)
+
+    def _open_blocking(self) -> None:
+        o = self.options
+        try:
+            reader = DatasetReader(o.path, load_catalogue(o.catalogue_dir))
+            refs = reader.refs(o.split)
+        except ApplianceError as exc:
+            raise InitialisationError(f"camera {self.key}: {exc}") from exc
+        if not refs:
+            where = f"split {o.split!r} of " if o.split else ""
+            raise InitialisationError(f"camera {self.key}: {where}{o.path} holds no images")
+        with self._lock:
+            self._reader, self._refs, self._next, self._ended = reader, refs, 0, False
+            self._pacer.reset()
+            self._open = True
+        log.info("dataset camera: %d images from %s%s", len(refs), o.path, f" ({o.split})" if o.split else "")
+
+    async def close(self) -> None:
+        if not self._open:
+            return
+        self._open = False
+        await asyncio.to_thread(self._close_blocking)
+
+    def _close_blocking(self) -> None:
+        with self._lock:
+            self._reader, self._pending = None, None
+            self._gt.clear()
+
+    @property
+    def streaming(self) -> bool:
+        return self._open and not self._ended
+
+    def ground_truth_for(self, frame_number: int) -> FrameGroundTruth | None:
+        """Ground truth of a recently delivered frame (None when unknown or long gone)."""
+        return self._gt.get(frame_number)
+
+    @property
+    def image_count(self) -> int:
+        return len(self._refs)
+
+    def _grab(self, timeout_s: float) -> RGBDFrame:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            if not self._open or self._reader is None:
+                raise OperationError(f"camera {self.key}: not open")
+            if self._pending is None:
+                self._pending = self._load_next()
+            fps = self.options.fps
+            if fps > 0 and not self._pacer.wait(1.0 / fps, deadline):
+                raise OperationTimeout(f"camera {self.key}: next frame not due within {timeout_s * 1000:.0f} ms")
+            frame, self._pending = self._pending, None
+        frame.timestamp_s = time.monotonic()
+        return frame
+
+    def _load_next(self) -> RGBDFrame:
+        assert self._reader is not None
+        if self._next >= len(self._refs):
+            if not self.options.loop:
+                self._ended = True
+                raise OperationError(f"camera {self.key}: {self.options.path}: all {len(self._refs)} images "
+                                     f"delivered (loop is off)")
+            self._next = 0
+            self.loops += 1
+        index = self._next
+        ref = self._refs[index]
+        try:
+            sample = self._reader.load(ref)
+        except ApplianceError as exc:
+            raise OperationError(f"camera {self.key}: image {ref.split}/{ref.scene_id:06d}/{ref.im_id:06d}: "
+                                 f"{exc}") from exc
+        self._next += 1
+        frame = sample.frame
+        frame.frame_number = index
+        self._gt.put(FrameGroundTruth.from_sample(index, self._timestamp_ms(index), sample))
+        return frame
+
+    def _timestamp_ms(self, index: int) -> float:
+        fps = self.options.fps
+        return index * 1000.0 / fps if fps > 0 else 0.0
+

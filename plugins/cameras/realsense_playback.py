@@ -1,0 +1,211 @@
+"""Camera ``realsense-playback``: a ``.db3`` recording through the real librealsense pipeline.
+
+The playback device always runs with ``set_real_time(False)`` (librealsense
+then drops nothing) and this plugin paces frames by their recorded
+timestamps when ``real_time`` is on. librealsense's own real-time mode paces
+by capture time, which in a recording written from a software device is the
+moment the writer pushed the frame (a whole approach in a few milliseconds),
+and it dropped the first frames of such files in our tests.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from typing import Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from appliance.camera import CameraSource
+from appliance.config import ConfigPath
+from appliance.domain import RGBDFrame
+from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
+from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_truth_path,
+                                 read_recording_ground_truth)
+from plugins.cameras._common import Pacer
+from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, is_aligned
+
+log = logging.getLogger(__name__)
+
+_POLL_MS = 50  # slice of a blocking wait, so the end of the recording is noticed
+
+
+class Options(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    path: ConfigPath = Field(description="The .db3 recording to play (pyrealsense2 2.59 reads ROS2 .db3 bags).")
+    real_time: bool = Field(True, description="Deliver frames at their recorded spacing; false: as fast as "
+                                              "they can be read.")
+    loop: bool = Field(True, description="Start again at the first frame when the recording ends.")
+    ground_truth: bool = Field(True, description="Read <name>.gt.jsonl beside the recording when it exists.")
+    mounting_from_ground_truth: bool = Field(
+        True, description="Set each frame's vehicle_from_camera from the ground truth (else the configured "
+                          "camera mounting applies).")
+
+
+class RealSensePlaybackCamera(CameraSource):
+    key: ClassVar[str] = "realsense-playback"
+    Options: ClassVar[type[Options]] = Options
+
+    def __init__(self, options: Options) -> None:
+        super().__init__(options)
+        self._rs: Any = None
+        self._lock = threading.Lock()
+        self._pipe: Any = None
+        self._config: Any = None
+        self._align: Any = None
+        self._pacer = Pacer()
+        self._pending: RGBDFrame | None = None
+        self._pending_interval_s = 0.0
+        self._last_ts_ms: float | None = None
+        self._period_s = 1 / 15
+        self._ended = False
+        self._open = False
+        self.aligned_in_file = True
+        self.recording_gt: RecordingGroundTruth | None = None
+        self.loops = 0
+        self.frames_read = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def open(self) -> None:
+        await asyncio.to_thread(self._open_blocking)
+
+    def _open_blocking(self) -> None:
+        path = self.options.path
+        if path.suffix != ".db3":
+            raise InitialisationError(f"camera {self.key}: {path}: not a .db3 recording "
+                                      f"(pyrealsense2 2.59 plays ROS2 .db3 bags)")
+        if not path.is_file():
+            raise InitialisationError(f"camera {self.key}: {path}: recording not found")
+        gt_file = ground_truth_path(path)
+        if self.options.ground_truth and gt_file.exists():
+            try:
+                self.recording_gt = read_recording_ground_truth(gt_file)
+            except ApplianceError as exc:
+                raise InitialisationError(f"camera {self.key}: {exc}") from exc
+        self._rs = import_rs()
+        with self._lock:
+            try:
+                self._start_pipeline()
+            except RuntimeError as exc:
+                raise InitialisationError(f"camera {self.key}: {path}: librealsense cannot play it: {exc}") from exc
+            self._open = True
+        log.info("playing %s (%s, %s, aligned in file: %s, ground truth: %s)", path,
+                 "real time" if self.options.real_time else "as fast as possible",
+                 "looping" if self.options.loop else "once", self.aligned_in_file,
+                 "none" if self.recording_gt is None else f"{len(self.recording_gt)} frames")
+
+    def _start_pipeline(self) -> None:
+        rs = self._rs
+        pipe = rs.pipeline()
+        cfg = rs.config()
+        cfg.enable_device_from_file(str(self.options.path), repeat_playback=False)
+        # Non-real-time must be set before start, or the player already runs
+        # (and drops) by the time start() returns: set it on the resolved device,
+        # which start() reuses.
+        cfg.resolve(rs.pipeline_wrapper(pipe)).get_device().as_playback().set_real_time(False)
+        profile = pipe.start(cfg)
+        player = profile.get_device().as_playback()
+        if player.is_real_time():  # start() made its own device after all: switch it now
+            player.set_real_time(False)
+        try:
+            depth = profile.get_stream(rs.stream.depth)
+            color = profile.get_stream(rs.stream.color)
+        except RuntimeError as exc:
+            pipe.stop()
+            raise RuntimeError(f"the recording needs a depth and a colour stream ({exc})") from exc
+        self.aligned_in_file = is_aligned(rs, depth, color)
+        self._align = None if self.aligned_in_file else rs.align(rs.stream.color)
+        self._period_s = 1.0 / max(1, color.fps())
+        self._pipe, self._config, self._ended = pipe, cfg, False
+
+    def _stop_pipeline(self) -> None:
+        pipe, self._pipe = self._pipe, None
+        if pipe is not None:
+            try:
+                pipe.stop()
+            except RuntimeError as exc:
+                log.debug("stopping the playback pipeline: %s", exc)
+
+    async def close(self) -> None:
+        if not self._open:
+            return
+        self._open = False
+        # Waits for a _grab in flight (bounded by its timeout) before releasing librealsense.
+        await asyncio.to_thread(self._close_blocking)
+
+    def _close_blocking(self) -> None:
+        with self._lock:
+            self._stop_pipeline()
+            self._pending = None
+
+    @property
+    def streaming(self) -> bool:
+        return self._open and not self._ended
+
+    # ------------------------------------------------------------------ frames
+
+    def ground_truth_for(self, frame_number: int) -> FrameGroundTruth | None:
+        """Ground truth of a delivered frame (None without a .gt.jsonl or for an unknown frame)."""
+        return None if self.recording_gt is None else self.recording_gt.for_frame(frame_number)
+
+    def _grab(self, timeout_s: float) -> RGBDFrame:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            if not self._open:
+                raise OperationError(f"camera {self.key}: not open")
+            if self._pending is None:
+                self._pending = self._read(deadline)
+            if self.options.real_time and not self._pacer.wait(self._pending_interval_s, deadline):
+                raise OperationTimeout(f"camera {self.key}: next frame not due within {timeout_s * 1000:.0f} ms")
+            frame, self._pending = self._pending, None
+        frame.timestamp_s = time.monotonic()
+        return frame
+
+    def _read(self, deadline: float) -> RGBDFrame:
+        while True:
+            if self._pipe is None:
+                raise OperationError(f"camera {self.key}: {self.options.path}: recording ended "
+                                     f"after {self.frames_read} frames")
+            remaining_ms = int((deadline - time.monotonic()) * 1000)
+            if remaining_ms <= 0:
+                raise OperationTimeout(f"camera {self.key}: no frame from the recording in time")
+            ok, fs = self._pipe.try_wait_for_frames(min(_POLL_MS, remaining_ms))
+            if ok:
+                return self._convert(fs)
+            if self._pipe.get_active_profile().get_device().as_playback().current_status() \
+                    != self._rs.playback_status.stopped:
+                continue
+            ok, fs = self._pipe.try_wait_for_frames(_POLL_MS)  # drain what the pipeline still holds
+            if ok:
+                return self._convert(fs)
+            self._stop_pipeline()
+            if not self.options.loop:
+                self._ended = True
+                continue
+            try:
+                self._start_pipeline()
+            except RuntimeError as exc:
+                self._ended = True
+                raise OperationError(f"camera {self.key}: {self.options.path}: restarting the loop failed: "
+                                     f"{exc}") from exc
+            self.loops += 1
+            self._last_ts_ms = None
+
+    def _convert(self, fs: Any) -> RGBDFrame:
+        frame = frameset_to_rgbd(self._rs, fs, self._align)
+        ts_ms = fs.get_timestamp()
+        if self._last_ts_ms is None or ts_ms <= self._last_ts_ms:
+            self._pending_interval_s = self._period_s  # first frame, or a loop started again
+        else:
+            self._pending_interval_s = (ts_ms - self._last_ts_ms) / 1000.0
+        self._last_ts_ms = ts_ms
+        self.frames_read += 1
+        if self.options.mounting_from_ground_truth:
+            gt = self.ground_truth_for(frame.frame_number)
+            if gt is not None:
+                frame.vehicle_from_camera = gt.vehicle_from_camera
+        return frame
