@@ -50,7 +50,8 @@ class ImageJob:
     result: DetectionResult
     carrier: CarrierType | None
     vehicle_from_camera: RigidTransform
-    roi: tuple[int, int, int, int] | None  # x0, y0, x1, y1 pixels
+    roi: tuple[int, int, int, int] | None = None  # x0, y0, x1, y1 pixels
+    envelope: object | None = None  # EnvelopeSettings: the ROI is derived in the writer when roi is None
 
 
 class AnnotatedImageRing:
@@ -150,8 +151,11 @@ def annotate(job: ImageJob) -> np.ndarray:
     h, w = image.shape[:2]
     _depth_inset(image, frame)
     camera_from_vehicle = job.vehicle_from_camera.inverse()
-    if job.roi is not None:
-        x0, y0, x1, y1 = job.roi
+    roi = job.roi
+    if roi is None and job.envelope is not None and carrier is not None:
+        roi = region_of_interest(carrier, request.expected, job.envelope, job.vehicle_from_camera, frame)
+    if roi is not None:
+        x0, y0, x1, y1 = roi
         cv2.rectangle(image, (x0, y0), (x1, y1), _YELLOW, 1)
         cv2.putText(image, "ROI", (x0 + 3, y0 + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _YELLOW, 1, cv2.LINE_AA)
     if carrier is not None and request.expected.is_finite():
