@@ -69,10 +69,19 @@ def handshake_settings(config: AppConfig) -> HandshakeSettings:
 
 
 def build_pipeline(config: AppConfig, catalogue: Catalogue) -> Any:
-    """The configured pipeline (detector plugin, pose, validity); the model is loaded by ``open()``."""
+    """The configured pipeline (detector plugin, pose, validity); the model loads in ``Service.run``."""
     from appliance.pipeline import Pipeline
 
-    return Pipeline.from_config(config, catalogue)
+    detector = registry.load("detectors", config.detector.plugin)(config.detector.options)
+    return Pipeline(catalogue, detector, config.pose, config.validity, config.envelope)
+
+
+def _lifecycle(pipeline: Any, name: str):
+    """``open``/``close`` of the pipeline, or of its detector (the part that holds the model)."""
+    method = getattr(pipeline, name, None)
+    if method is None:
+        method = getattr(getattr(pipeline, "detector", None), name, None)
+    return method
 
 
 class Service:
@@ -116,6 +125,7 @@ class Service:
         self._last_recorded_id: int | None = None
         self._last_logged_id: int | None = None
         self._stop = asyncio.Event()
+        self._traced = getattr(self.pipeline, "process_traced", None)  # gives the pose of invalid results too
 
     # ----------------------------------------------------------------- lifetime
     def stop(self) -> None:
@@ -175,7 +185,7 @@ class Service:
         self.notifier.extend_timeout((t.model_load_timeout_ms + t.model_warmup_timeout_ms) / 1000.0 + 10.0,
                                      "starting: loading the landmark model")
         started = time.monotonic()
-        open_ = getattr(self.pipeline, "open", None)
+        open_ = _lifecycle(self.pipeline, "open")
         if open_ is not None:
             try:
                 async with asyncio.timeout(t.model_load_timeout_ms / 1000.0):
@@ -221,7 +231,7 @@ class Service:
         log.info("pipeline warmed up: %d runs in %.0f ms", WARMUP_RUNS, (time.monotonic() - started) * 1000)
 
     async def _close_pipeline(self) -> None:
-        close = getattr(self.pipeline, "close", None)
+        close = _lifecycle(self.pipeline, "close")
         if close is not None:
             try:
                 await close()
@@ -267,9 +277,12 @@ class Service:
             return
         request = DetectionRequest(carrier.code, Pose(self.config.working_range.min_depth_mm, 0.0, 0.0), 0)
         try:
-            await self._in_pipeline_thread(self.pipeline.process, frame, request,
-                                           frame.vehicle_from_camera or self.vehicle_from_camera)
+            result = await self._in_pipeline_thread(self.pipeline.process, frame, request,
+                                                    frame.vehicle_from_camera or self.vehicle_from_camera)
+            failed = result.code is ResultCode.INTERNAL_ERROR
         except Exception:
+            failed = True
+        if failed:
             await asyncio.sleep(PIPELINE_PROBE_INTERVAL_S)
             return
         self._pipeline_failures = 0
@@ -302,22 +315,33 @@ class Service:
         except OperationError as exc:
             return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None)
         vfc = frame.vehicle_from_camera or self.vehicle_from_camera
+        raw_pose = None
         try:
-            result = await self._in_pipeline_thread(self.pipeline.process, frame, request, vfc)
-        except Exception as exc:  # the request gets INTERNAL_ERROR; a pipeline failing repeatedly is "down"
-            self._pipeline_failures += 1
-            if self._pipeline_failures == 1:
-                log.exception("pipeline failed on request %d", request.request_id)
-            if self._pipeline_failures >= PIPELINE_FAILURES_DOWN and not self._pipeline_down:
-                self._pipeline_down = True
-                log.error("pipeline failed %d times in a row: READY cleared, requests get INTERNAL_ERROR "
-                          "until a probe inference succeeds", self._pipeline_failures)
-            result = DetectionResult(ResultCode.INTERNAL_ERROR, detail=f"{type(exc).__name__}: {exc}")
-            return self._finish(request, result, frame, vfc)
-        self._pipeline_failures = 0
-        age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
-        result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms)
-        return self._finish(request, result, frame, vfc)
+            if self._traced is not None:
+                trace = await self._in_pipeline_thread(self._traced, frame, request, vfc)
+                result, raw_pose = trace.result, trace.raw_pose
+            else:
+                result = await self._in_pipeline_thread(self.pipeline.process, frame, request, vfc)
+        except Exception as exc:  # the pipeline should answer, not raise; if it does, this request gets it
+            log.debug("pipeline raised", exc_info=True)
+            result = DetectionResult(ResultCode.INTERNAL_ERROR, detail=f"pipeline: {type(exc).__name__}: {exc}")
+        if result.code is ResultCode.INTERNAL_ERROR:
+            self._pipeline_failed(request, result)
+        else:
+            self._pipeline_failures = 0
+            age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
+            result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms)
+        return self._finish(request, result, frame, vfc, raw_pose)
+
+    def _pipeline_failed(self, request: DetectionRequest, result: DetectionResult) -> None:
+        """One INTERNAL_ERROR answers that request; several in a row mean the pipeline is down."""
+        self._pipeline_failures += 1
+        if self._pipeline_failures == 1:
+            log.error("pipeline failed on request %d: %s", request.request_id, result.detail)
+        if self._pipeline_failures >= PIPELINE_FAILURES_DOWN and not self._pipeline_down:
+            self._pipeline_down = True
+            log.error("pipeline failed %d times in a row: READY cleared, requests get INTERNAL_ERROR "
+                      "until a probe inference succeeds", self._pipeline_failures)
 
     async def _in_pipeline_thread(self, fn, *args):
         return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
@@ -329,7 +353,7 @@ class Service:
             log.warning("request log: %s", exc)
 
     def _finish(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None,
-                vfc: RigidTransform | None = None) -> DetectionResult:
+                vfc: RigidTransform | None = None, raw_pose: Pose | None = None) -> DetectionResult:
         new = request.request_id != self._last_recorded_id or not request.continuous
         self._last_recorded_id = request.request_id
         self.stats.record(request, result, new_request=new)
@@ -338,7 +362,8 @@ class Service:
                      f" ({result.detail})" if result.detail and not result.valid else "")
         if self.images is not None and frame is not None:
             self.images.submit(ImageJob(frame, request, result, self.catalogue.by_code(request.carrier_type),
-                                        vfc or self.vehicle_from_camera, envelope=self.config.envelope))
+                                        vfc or self.vehicle_from_camera, envelope=self.config.envelope,
+                                        raw_pose=raw_pose))
         if self.observer is not None:
             self.observer(request, result, frame)
         return result

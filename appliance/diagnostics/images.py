@@ -52,6 +52,7 @@ class ImageJob:
     vehicle_from_camera: RigidTransform
     roi: tuple[int, int, int, int] | None = None  # x0, y0, x1, y1 pixels
     envelope: object | None = None  # EnvelopeSettings: the ROI is derived in the writer when roi is None
+    raw_pose: Pose | None = None  # the pose computed even when it was not valid (drawn red)
 
 
 class AnnotatedImageRing:
@@ -160,8 +161,9 @@ def annotate(job: ImageJob) -> np.ndarray:
         cv2.putText(image, "ROI", (x0 + 3, y0 + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _YELLOW, 1, cv2.LINE_AA)
     if carrier is not None and request.expected.is_finite():
         _outline(image, request.expected, carrier, camera_from_vehicle, frame, _GREY, 1)
-    if carrier is not None and result.pose is not None:
-        _outline(image, result.pose, carrier, camera_from_vehicle, frame, _GREEN if result.valid else _RED, 2)
+    measured = result.pose if result.pose is not None else job.raw_pose
+    if carrier is not None and measured is not None and measured.is_finite():
+        _outline(image, measured, carrier, camera_from_vehicle, frame, _GREEN if result.valid else _RED, 2)
     if result.landmarks is not None:
         for (u, v), conf in zip(result.landmarks.points, result.landmarks.confidence):
             if math.isfinite(u) and math.isfinite(v):
@@ -175,7 +177,8 @@ def annotate(job: ImageJob) -> np.ndarray:
         f"{result.code.name}{'  VALID' if result.valid else ''}  conf {result.confidence:.2f}  "
         f"proc {result.processing_ms:.1f} ms  age {result.frame_age_ms:.0f} ms",
         "expected " + _pose_text(request.expected),
-        "measured " + (_pose_text(result.pose) if result.pose is not None else "-"),
+        "measured " + (_pose_text(measured) + ("" if result.valid else "  (not valid)")
+                       if measured is not None else "-"),
     ]
     if result.detail:
         lines.append(result.detail[:90])
