@@ -12,7 +12,6 @@ matrix samples exactly there, so landmarks found in the crop map back to the ima
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import asdict, dataclass, fields
 
@@ -121,14 +120,23 @@ def reference_depth_mm(carrier: CarrierType, expected: Pose, camera_from_vehicle
 def envelope_box(carrier: CarrierType, expected: Pose, camera_from_vehicle: RigidTransform,
                  intr: CameraIntrinsics, spec: InputSpec) -> tuple[float, float, float, float]:
     """Image box (edge coordinates) holding the face, grown by the margin, at every envelope extreme."""
-    d, o, y = spec.envelope_depth_mm, spec.envelope_offset_mm, spec.envelope_yaw_deg
-    pts = []
-    for dd, do, dy in itertools.product((-d, 0.0, d), (-o, 0.0, o), (-y, 0.0, y)):
-        pose = Pose(expected.depth_mm + dd, expected.offset_mm + do, expected.yaw_deg + dy)
-        pts.append(face_corners_camera(carrier, pose, camera_from_vehicle, spec.roi_margin_mm))
-    uv = project_clamped(intr, np.concatenate(pts))
+    hw, h, m = carrier.face.width_mm / 2.0 + spec.roi_margin_mm, carrier.face.height_mm, spec.roi_margin_mm
+    model = np.array([[hw, h + m], [-hw, h + m], [-hw, -m], [hw, -m]])          # (y, z) of the grown face
+    yaw = np.radians(expected.yaw_deg + _STEPS * spec.envelope_yaw_deg)           # (3,)
+    c, s = np.cos(yaw), np.sin(yaw)
+    # vehicle-frame corners for every (depth, offset, yaw) step: x = d - s*y, y = o + c*y, z
+    d = expected.depth_mm + _STEPS * spec.envelope_depth_mm
+    o = expected.offset_mm + _STEPS * spec.envelope_offset_mm
+    x = d[:, None, None, None] - s[None, None, :, None] * model[None, None, None, :, 0]
+    y = o[None, :, None, None] + c[None, None, :, None] * model[None, None, None, :, 0]
+    z = np.broadcast_to(model[:, 1], x.shape)
+    pts = np.stack(np.broadcast_arrays(x, y, z), axis=-1).reshape(-1, 3)
+    uv = project_clamped(intr, camera_from_vehicle.apply(pts))
     return (float(uv[:, 0].min()) - 0.5, float(uv[:, 1].min()) - 0.5,
             float(uv[:, 0].max()) + 0.5, float(uv[:, 1].max()) + 0.5)
+
+
+_STEPS = np.array([-1.0, 0.0, 1.0])
 
 
 def quad_box(quad_uv: np.ndarray, margin: float) -> tuple[float, float, float, float]:
@@ -173,16 +181,21 @@ def normalise(color_crop: np.ndarray, depth_crop_mm: np.ndarray, reference_mm: f
     Missing depth (0) gets value 0 and state 0; depth beyond ``background_mm`` is background:
     state -1, value 0 and its colour blanked to the mean, as in the study."""
     d = depth_crop_mm.astype(np.float32, copy=False)
-    valid = d > 0
-    background = valid & (d > np.float32(background_mm))
-    keep = valid & ~background
-    state = np.where(keep, np.float32(DEPTH_VALID), np.where(background, np.float32(DEPTH_BACKGROUND),
-                                                             np.float32(DEPTH_MISSING)))
-    value = np.where(keep, np.clip((d - np.float32(reference_mm)) / np.float32(spec.depth_range_mm), -2.0, 2.0), 0.0)
-    colour = (color_crop.astype(np.float32) * np.float32(1.0 / 255.0) - np.float32(COLOUR_MEAN)) / np.float32(COLOUR_STD)
-    colour[background] = 0.0
-    return (np.ascontiguousarray(colour.transpose(2, 0, 1)),
-            np.stack([value.astype(np.float32), state]).astype(np.float32, copy=False))
+    valid = (d > 0).astype(np.float32)
+    background = (d > np.float32(background_mm)).astype(np.float32)   # implies valid
+    keep = valid - background
+    depth = np.empty((2,) + d.shape, np.float32)
+    np.subtract(d, np.float32(reference_mm), out=depth[0])
+    depth[0] *= np.float32(1.0 / spec.depth_range_mm)
+    np.clip(depth[0], -2.0, 2.0, out=depth[0])
+    depth[0] *= keep
+    np.subtract(keep, background, out=depth[1])   # DEPTH_VALID 1, DEPTH_MISSING 0, DEPTH_BACKGROUND -1
+    colour = np.empty((3,) + d.shape, np.float32)
+    np.copyto(colour, color_crop.transpose(2, 0, 1), casting="unsafe")
+    colour *= np.float32(1.0 / (255.0 * COLOUR_STD))
+    colour -= np.float32(COLOUR_MEAN / COLOUR_STD)
+    colour *= (1.0 - background)[None]
+    return colour, depth
 
 
 def prepare(frame: RGBDFrame, carrier: CarrierType, expected: Pose, camera_from_vehicle: RigidTransform,

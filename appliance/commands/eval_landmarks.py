@@ -1,0 +1,194 @@
+"""``carrier-appliance eval-landmarks DATASET``: landmark error of the shipped model and of the
+study's regression variant, side by side, through the runtime detector (onnxruntime only).
+
+Error in image pixels and in centimetres on the true face plane (mean, median, p95), per
+carrier type, per depth bucket and per perturbation class of the request; the timing is that
+of ``detect()``, preprocessing and every pass included, at batch 1. ``--card`` writes the
+model card from these figures and the models' sidecars.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from appliance.catalogue import load_catalogue
+from appliance.dataset import DatasetReader
+from appliance.errors import ApplianceError
+from appliance.landmarks import metrics as M
+from appliance.landmarks.model_card import write_card
+
+log = logging.getLogger(__name__)
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "data" / "models"
+TARGET_MEAN_CM, TARGET_MEAN_PX, TARGET_WITHIN_MM, TARGET_WITHIN_SHARE, TARGET_MS = 0.5, 1.5, 20.0, 0.99, 5.0
+ENVELOPE_GROUP = "whole envelope (≤ ±20 cm / ±10°)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path, help="BOP-layout dataset folder")
+    p.add_argument("--split", default="test", help="split to evaluate (default: test)")
+    p.add_argument("--model", type=Path, default=MODELS_DIR / "landmarks.onnx", help="the model (default: shipped)")
+    p.add_argument("--paper-model", default=str(MODELS_DIR / "landmarks_paper.onnx"),
+                   help="the study's regression variant to compare with, or 'none'")
+    p.add_argument("--limit", type=int, help="evaluate at most this many frames")
+    p.add_argument("--max-passes", type=int, default=3, help="detector passes (1: first pass only)")
+    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument("--bench", type=int, default=0, metavar="N",
+                   help="also time detect() on N frames, each 20 times after warm-up (batch 1)")
+    p.add_argument("--json", type=Path, help="write all figures to this file")
+    p.add_argument("--card", nargs="?", const=MODELS_DIR / "MODEL_CARD.md", type=Path,
+                   help="write the model card (default appliance/data/models/MODEL_CARD.md)")
+    p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
+
+
+def _detector(path: Path, args: argparse.Namespace):
+    from plugins.detectors.onnx_landmarks import OnnxLandmarkDetector
+
+    det = OnnxLandmarkDetector({"model_path": path, "max_passes": args.max_passes, "intra_op_threads": args.threads})
+    det.load()
+    return det
+
+
+def evaluate(args: argparse.Namespace) -> dict:
+    catalogue = load_catalogue(args.catalogue)
+    reader = DatasetReader(args.dataset, catalogue)
+    refs = reader.refs(args.split)
+    models = {"model": args.model}
+    if args.paper_model and args.paper_model.lower() != "none":
+        models["study regression"] = Path(args.paper_model)
+    dets = {name: _detector(path, args) for name, path in models.items()}
+    tables = {name: M.ErrorTable() for name in dets}
+    times = {name: [] for name in dets}
+    passes = {name: [] for name in dets}
+    frames, skipped = 0, 0
+    bench_samples = []
+    t0 = time.monotonic()
+    for ref in refs:
+        if args.limit is not None and frames >= args.limit:
+            break
+        s = reader.load(ref)
+        tgt, true = s.target, s.true_pose()
+        if tgt is None or true is None or s.request is None:
+            skipped += 1
+            continue
+        carrier = catalogue.get(s.request.carrier_type)
+        groups = [f"type {carrier.name}", f"depth {M.depth_bucket(true.depth_mm)}",
+                  f"perturbation {M.perturbation_class(true, s.request.expected)}"]
+        if M.perturbation_share(true, s.request.expected) <= 1.0 + 1e-9:
+            groups.append(ENVELOPE_GROUP)
+        for name, det in dets.items():
+            t = time.perf_counter()
+            lm = det.detect(s.frame, carrier, s.request.expected, s.vehicle_from_camera)
+            times[name].append((time.perf_counter() - t) * 1000.0)
+            passes[name].append(det.last_passes)
+            px, mm = M.landmark_errors(lm.points, s.frame.intrinsics, tgt.model_to_camera, tgt.carrier_type.landmarks_model())
+            tables[name].add(groups, px, mm)
+        if len(bench_samples) < args.bench:
+            bench_samples.append((s, carrier))
+        frames += 1
+    if frames == 0:
+        raise ApplianceError(f"{args.dataset}/{args.split}: no frames with a target carrier to evaluate")
+    result = {"dataset": str(args.dataset), "split": args.split, "frames": frames, "skipped_no_target": skipped,
+              "eval_s": round(time.monotonic() - t0, 1), "models": {}}
+    for name, det in dets.items():
+        tab = tables[name]
+        result["models"][name] = {
+            "path": str(models[name]), "sha256": det.info.sha256, "head": det.info.network.get("head"),
+            "groups": {g: tab.stats(g) for g in tab.groups()},
+            "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
+            "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
+            "detect_ms_in_eval": M.summary(np.array(times[name])),
+            "mean_passes": float(np.mean(passes[name])),
+        }
+    if bench_samples:
+        for name, det in dets.items():
+            result["models"][name]["bench_ms"] = _bench(det, bench_samples)
+    result["machine"] = {"cpu": _cpu_name(), "threads": args.threads, "python": platform.python_version()}
+    result["command"] = "carrier-appliance " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
+    return result
+
+
+def _bench(det, samples, repeats: int = 20) -> dict[str, float]:
+    for s, carrier in samples[:3]:
+        det.detect(s.frame, carrier, s.request.expected, s.vehicle_from_camera)
+    ts = []
+    for _ in range(repeats):
+        for s, carrier in samples:
+            t = time.perf_counter()
+            det.detect(s.frame, carrier, s.request.expected, s.vehicle_from_camera)
+            ts.append((time.perf_counter() - t) * 1000.0)
+    out = M.summary(np.array(ts))
+    out["frames"], out["repeats"] = len(samples), repeats
+    return out
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _fmt(st: dict) -> str:
+    return f"{st['mean']:6.2f} {st['median']:6.2f} {st['p95']:6.2f}"
+
+
+def print_report(result: dict, out=sys.stdout) -> None:
+    names = list(result["models"])
+    w = out.write
+    w(f"landmark error on {result['dataset']} split {result['split']}: {result['frames']} frames "
+      f"({result['skipped_no_target']} without a target skipped)\n")
+    header = "".join(f" | {n[:22]:<22} px mean/med/p95 | cm mean/med/p95  " for n in names)
+    w(f"{'group':<44}{'n':>6}{header}\n")
+    first = result["models"][names[0]]["groups"]
+    order = ["all"] + sorted(g for g in first if g.startswith("type ")) + sorted(g for g in first if g.startswith("depth ")) \
+        + sorted((g for g in first if g.startswith("perturbation ")), key=lambda g: (g.endswith("envelope"), g)) \
+        + [g for g in first if g == ENVELOPE_GROUP]
+    for g in order:
+        row = f"{g:<44}{first[g]['px']['n']:>6}"
+        for n in names:
+            st = result["models"][n]["groups"][g]
+            row += f" | {'':<22} {_fmt(st['px'])} | {_fmt(st['cm'])} "
+        w(row + "\n")
+    w("\n")
+    for n in names:
+        m = result["models"][n]
+        a = m["groups"]["all"]
+        t = m.get("bench_ms") or m["detect_ms_in_eval"]
+        ok_acc = a["cm"]["mean"] <= TARGET_MEAN_CM and a["px"]["mean"] <= TARGET_MEAN_PX
+        ok_within = m["within_2cm_envelope"] >= TARGET_WITHIN_SHARE
+        ok_ms = t["mean"] <= TARGET_MS
+        w(f"{n} ({m['head']}, sha256 {m['sha256'][:12]}):\n")
+        w(f"  mean error {a['cm']['mean']:.3f} cm, {a['px']['mean']:.3f} px "
+          f"(target <= {TARGET_MEAN_CM} cm and <= {TARGET_MEAN_PX} px: {'met' if ok_acc else 'NOT met'})\n")
+        w(f"  landmarks within 2 cm, whole envelope: {100 * m['within_2cm_envelope']:.2f} % "
+          f"(target >= {100 * TARGET_WITHIN_SHARE:.0f} %: {'met' if ok_within else 'NOT met'}); all frames "
+          f"{100 * m['within_2cm_all']:.2f} %\n")
+        src = f"--bench, {t['frames']} frames x {t['repeats']}" if "bench_ms" in m else "during the evaluation"
+        w(f"  detect() incl. preprocessing, batch 1, {result['machine']['threads']} threads ({src}): mean "
+          f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "
+          f"{'met' if ok_ms else 'NOT met'}); {m['mean_passes']:.2f} passes per frame\n")
+    w(f"machine: {result['machine']['cpu']}\n")
+
+
+def run(args: argparse.Namespace) -> int:
+    result = evaluate(args)
+    print_report(result)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1), encoding="utf-8")
+    if args.card:
+        path = write_card(args.card, result)
+        print(f"model card written: {path}")
+    return 0
+

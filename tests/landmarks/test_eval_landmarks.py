@@ -1,0 +1,61 @@
+"""eval-landmarks on a tiny dataset: grouped figures for two models, timing, model card."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from appliance.cli import main
+from appliance.domain import Pose
+from appliance.geometry import CameraIntrinsics, RigidTransform, rot_y
+from appliance.landmarks import metrics as M
+
+
+def test_face_plane_error_is_the_distance_on_the_plane():
+    intr = CameraIntrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
+    # face plane facing the camera at z = 2000: model x axis along the camera's z axis
+    m2c = RigidTransform(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), np.array([0.0, 0.0, 2000.0]))
+    corners = np.array([[0.0, 400.0, 144.0], [0.0, -400.0, 144.0], [0.0, -400.0, 0.0], [0.0, 400.0, 0.0]])
+    true_uv = intr.project(m2c.apply(corners))
+    px, mm = M.landmark_errors(true_uv + np.array([[5.0, 0.0]]), intr, m2c, corners)
+    np.testing.assert_allclose(px, 5.0)
+    np.testing.assert_allclose(mm, 5.0 * 2000.0 / 500.0, rtol=1e-9)
+    # a tilted plane: the ray meets it farther than the pixel offset alone says
+    tilted = RigidTransform(rot_y(np.radians(30)) @ m2c.R, m2c.t)
+    _, mm_t = M.landmark_errors(intr.project(tilted.apply(corners)) + np.array([[5.0, 0.0]]), intr, tilted, corners)
+    assert np.all(mm_t > 0)
+
+
+def test_perturbation_classes():
+    t = Pose(2000.0, 0.0, 0.0)
+    assert M.perturbation_class(t, Pose(2040.0, 0.0, 2.0)) == M.PERTURBATION_CLASSES[0][1]
+    assert M.perturbation_class(t, Pose(2000.0, -90.0, 0.0)) == M.PERTURBATION_CLASSES[1][1]
+    assert M.perturbation_class(t, Pose(2000.0, 0.0, -9.5)) == M.PERTURBATION_CLASSES[2][1]
+    assert M.perturbation_class(t, Pose(2250.0, 0.0, 0.0)) == M.OUTSIDE_CLASS
+
+
+def test_eval_landmarks_prints_both_models_and_writes_the_card(tiny_model, tiny_dataset, tmp_path, capsys):
+    onnx = tiny_model[0]["onnx"]
+    card, js = tmp_path / "CARD.md", tmp_path / "figures.json"
+    rc = main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--model", onnx, "--paper-model", onnx,
+               "--bench", "2", "--json", str(js), "--card", str(card)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    for text in ("type euro_pallet", "depth ", "perturbation ", "study regression", "within 2 cm", "--bench, 2 frames"):
+        assert text in out
+    doc = json.loads(js.read_text())
+    assert doc["frames"] == 4
+    st = doc["models"]["model"]["groups"]["all"]
+    assert st["px"]["n"] == 16 and np.isfinite(st["cm"]["mean"])
+    assert doc["models"]["model"]["bench_ms"]["n"] == 40
+    text = card.read_text()
+    assert tiny_model[0]["sha256"] in text and "| all | 16 |" in text
+
+
+def test_eval_landmarks_names_a_missing_split(tiny_model, tiny_dataset, capsys):
+    rc = main(["eval-landmarks", str(tiny_dataset), "--split", "nope", "--model", tiny_model[0]["onnx"],
+               "--paper-model", "none"])
+    assert rc == 2
+    assert "nope" in capsys.readouterr().err
