@@ -1,0 +1,293 @@
+"""Camera ``realsense``: a live Intel RealSense D455, depth aligned to colour.
+
+Depth is post-processed on the camera's own grid (decimation, then spatial
+and temporal in the disparity domain, then hole filling: Intel's recommended
+order) and then aligned to colour with ``rs.align``; intrinsics are the
+colour stream's own. A USB drop is survived: when no frame has come for
+``lost_after_ms`` the pipeline is stopped, ``streaming`` turns false, and
+each later ``_grab`` tries to start it again with exponential backoff. The
+loss is logged once when it starts and once when it recovers.
+
+Reconnection is driven by ``_grab`` (blocking waits stay off the event
+loop); a service that grabs rarely should probe with ``frame_after``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from appliance.camera import CameraSource
+from appliance.domain import RGBDFrame
+from appliance.errors import InitialisationError, OperationError, OperationTimeout
+from plugins.cameras._librealsense import frameset_to_rgbd, import_rs
+
+log = logging.getLogger(__name__)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class DecimationOptions(_Strict):
+    enabled: bool = Field(False, description="Reduce the depth resolution before the other filters "
+                                             "(alignment scales it back to the colour grid).")
+    magnitude: int = Field(2, ge=2, le=8, description="Decimation factor (2..8).")
+
+
+class SpatialOptions(_Strict):
+    enabled: bool = Field(True, description="Edge-preserving spatial smoothing of depth.")
+    magnitude: int = Field(2, ge=1, le=5, description="Filter iterations (1..5).")
+    smooth_alpha: float = Field(0.5, ge=0.25, le=1.0, description="Alpha of the exponential moving average "
+                                                                  "(0.25..1; 1: no filtering).")
+    smooth_delta: float = Field(20.0, ge=1.0, le=50.0, description="Step (disparity units) above which an edge "
+                                                                   "is kept (1..50).")
+    hole_fill: int = Field(0, ge=0, le=5, description="Spatial hole filling: 0 off, 1..4 radius 2/4/8/16 px, "
+                                                      "5 unlimited.")
+
+
+class TemporalOptions(_Strict):
+    enabled: bool = Field(True, description="Temporal smoothing of depth over consecutive frames.")
+    smooth_alpha: float = Field(0.4, ge=0.0, le=1.0, description="Alpha of the moving average (0..1).")
+    smooth_delta: float = Field(20.0, ge=1.0, le=100.0, description="Step (disparity units) above which the "
+                                                                    "history is reset (1..100).")
+    persistence: int = Field(3, ge=0, le=8, description="librealsense persistency index: 0 off, 1 valid in 8/8, "
+                                                        "2 in 2/3, 3 in 2/4, 4 in 2/8, 5 in 1/2, 6 in 1/5, "
+                                                        "7 in 1/8, 8 indefinitely.")
+
+
+class HoleFillingOptions(_Strict):
+    # Off by default: filled holes are invented depth (a mesh box's openings would get depth).
+    enabled: bool = Field(False, description="Fill depth holes from neighbouring pixels (invents depth).")
+    mode: Literal["fill_from_left", "farthest_from_around", "nearest_from_around"] = Field(
+        "farthest_from_around", description="Which neighbour fills a hole.")
+
+
+class FilterOptions(_Strict):
+    decimation: DecimationOptions = Field(default_factory=DecimationOptions, description="Decimation filter.")
+    spatial: SpatialOptions = Field(default_factory=SpatialOptions, description="Spatial filter.")
+    temporal: TemporalOptions = Field(default_factory=TemporalOptions, description="Temporal filter.")
+    hole_filling: HoleFillingOptions = Field(default_factory=HoleFillingOptions, description="Hole filling filter.")
+
+
+class Options(_Strict):
+    serial: str | None = Field(None, min_length=1, description="Serial number of the camera; none: the first "
+                                                               "RealSense found.")
+    width_px: int = Field(640, ge=160, le=1920, description="Colour and depth width, pixels (D455: 640, 848, 1280).")
+    height_px: int = Field(480, ge=120, le=1080, description="Colour and depth height, pixels (D455: 480, 720, 800).")
+    fps: int = Field(15, ge=1, le=90, description="Frames per second of both streams (D455: 5, 15, 30, 60, 90).")
+    filters: FilterOptions = Field(default_factory=FilterOptions, description="Depth post-processing, applied "
+                                                                              "before alignment.")
+    lost_after_ms: int = Field(1500, ge=100, le=60000, description="No frame for this long: the camera counts as "
+                                                                   "lost and is reopened, ms.")
+    reconnect_initial_ms: int = Field(500, ge=10, le=60000, description="First wait before reopening a lost camera, "
+                                                                        "ms; doubles per failed try.")
+    reconnect_max_ms: int = Field(8000, ge=10, le=600000, description="Longest wait between reopening tries, ms.")
+
+
+_HOLE_MODES = {"fill_from_left": 0, "farthest_from_around": 1, "nearest_from_around": 2}
+
+
+def build_filter_chain(rs: Any, f: FilterOptions) -> list[tuple[str, Any]]:
+    """The enabled librealsense processing blocks, in Intel's recommended order."""
+    chain: list[tuple[str, Any]] = []
+    if f.decimation.enabled:
+        d = rs.decimation_filter()
+        d.set_option(rs.option.filter_magnitude, f.decimation.magnitude)
+        chain.append(("decimation", d))
+    smooth = f.spatial.enabled or f.temporal.enabled
+    if smooth:
+        chain.append(("depth_to_disparity", rs.disparity_transform(True)))
+    if f.spatial.enabled:
+        s = rs.spatial_filter()
+        s.set_option(rs.option.filter_magnitude, f.spatial.magnitude)
+        s.set_option(rs.option.filter_smooth_alpha, f.spatial.smooth_alpha)
+        s.set_option(rs.option.filter_smooth_delta, f.spatial.smooth_delta)
+        s.set_option(rs.option.holes_fill, f.spatial.hole_fill)
+        chain.append(("spatial", s))
+    if f.temporal.enabled:
+        t = rs.temporal_filter()
+        t.set_option(rs.option.filter_smooth_alpha, f.temporal.smooth_alpha)
+        t.set_option(rs.option.filter_smooth_delta, f.temporal.smooth_delta)
+        t.set_option(rs.option.holes_fill, f.temporal.persistence)
+        chain.append(("temporal", t))
+    if smooth:
+        chain.append(("disparity_to_depth", rs.disparity_transform(False)))
+    if f.hole_filling.enabled:
+        h = rs.hole_filling_filter()
+        h.set_option(rs.option.holes_fill, _HOLE_MODES[f.hole_filling.mode])
+        chain.append(("hole_filling", h))
+    return chain
+
+
+class RealSenseCamera(CameraSource):
+    key: ClassVar[str] = "realsense"
+    Options: ClassVar[type[Options]] = Options
+
+    def __init__(self, options: Options, pipeline_factory: Callable[[], Any] | None = None) -> None:
+        super().__init__(options)
+        # pipeline_factory: tests replace the USB camera; everything else stays librealsense.
+        self._rs: Any = None
+        self._pipeline_factory = pipeline_factory
+        self._lock = threading.Lock()
+        self._pipe: Any = None
+        self._align: Any = None
+        self._filters: list[tuple[str, Any]] = []
+        self._open = False
+        self._last_frame_s = 0.0
+        self._lost_since: float | None = None
+        self._retry_at = 0.0
+        self._backoff_s = options.reconnect_initial_ms / 1000.0
+        self.device_info: dict[str, str] = {}
+        self.reconnects = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def open(self) -> None:
+        await asyncio.to_thread(self._open_blocking)
+
+    def _open_blocking(self) -> None:
+        self._rs = import_rs()
+        self._filters = build_filter_chain(self._rs, self.options.filters)
+        self._align = self._rs.align(self._rs.stream.color)
+        with self._lock:
+            try:
+                self._start()
+            except RuntimeError as exc:
+                raise InitialisationError(f"camera {self.key}: {self._describe_start_error(exc)}") from exc
+            self._open = True
+        log.info("RealSense %s started: %dx%d @ %d fps, filters: %s", self.device_info.get("serial", "?"),
+                 self.options.width_px, self.options.height_px, self.options.fps,
+                 ", ".join(n for n, _ in self._filters) or "none")
+
+    def _describe_start_error(self, exc: RuntimeError) -> str:
+        o = self.options
+        wanted = f"serial {o.serial}" if o.serial else "any serial"
+        text = str(exc)
+        if "no device" in text.lower() or "couldn't resolve" in text.lower():
+            return f"no RealSense device found ({wanted}, {o.width_px}x{o.height_px} @ {o.fps} fps): {text}"
+        return f"cannot start the RealSense pipeline ({wanted}): {text}"
+
+    def _config(self) -> Any:
+        rs, o = self._rs, self.options
+        cfg = rs.config()
+        if o.serial:
+            cfg.enable_device(o.serial)
+        cfg.enable_stream(rs.stream.depth, o.width_px, o.height_px, rs.format.z16, o.fps)
+        cfg.enable_stream(rs.stream.color, o.width_px, o.height_px, rs.format.rgb8, o.fps)
+        return cfg
+
+    def _check_device_present(self) -> None:
+        # pipeline.start() with a serial that is not there waits ~15 s before failing; asking first is instant.
+        devices = self._rs.context().query_devices()
+        serials = [d.get_info(self._rs.camera_info.serial_number) for d in devices]
+        if not serials:
+            raise RuntimeError("No device connected")
+        if self.options.serial and self.options.serial not in serials:
+            raise RuntimeError(f"No device with serial {self.options.serial} connected "
+                               f"(connected: {', '.join(serials)})")
+
+    def _start(self) -> None:
+        if self._pipeline_factory is None:
+            self._check_device_present()
+        pipe = self._pipeline_factory() if self._pipeline_factory else self._rs.pipeline()
+        profile = pipe.start(self._config())
+        self._pipe = pipe
+        self._last_frame_s = time.monotonic()
+        try:
+            dev = profile.get_device()
+            self.device_info = {"name": dev.get_info(self._rs.camera_info.name),
+                                "serial": dev.get_info(self._rs.camera_info.serial_number),
+                                "firmware": dev.get_info(self._rs.camera_info.firmware_version)}
+        except (RuntimeError, AttributeError):
+            self.device_info = {}
+
+    def _stop(self) -> None:
+        pipe, self._pipe = self._pipe, None
+        if pipe is not None:
+            try:
+                pipe.stop()
+            except RuntimeError as exc:
+                log.debug("stopping the RealSense pipeline: %s", exc)
+
+    async def close(self) -> None:
+        if not self._open:
+            return
+        self._open = False
+        await asyncio.to_thread(self._close_blocking)
+
+    def _close_blocking(self) -> None:
+        with self._lock:
+            self._stop()
+
+    @property
+    def streaming(self) -> bool:
+        return (self._open and self._pipe is not None
+                and time.monotonic() - self._last_frame_s < self.options.lost_after_ms / 1000.0)
+
+    # ------------------------------------------------------------------ frames
+
+    def _grab(self, timeout_s: float) -> RGBDFrame:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            if not self._open:
+                raise OperationError(f"camera {self.key}: not open")
+            if self._pipe is None:
+                self._reconnect(deadline)
+            remaining_ms = int((deadline - time.monotonic()) * 1000)
+            if remaining_ms <= 0:
+                raise OperationTimeout(f"camera {self.key}: no frame within {timeout_s * 1000:.0f} ms")
+            try:
+                frames = self._pipe.wait_for_frames(remaining_ms)
+            except RuntimeError as exc:
+                self._check_lost(exc)
+                raise OperationTimeout(f"camera {self.key}: no frame within {timeout_s * 1000:.0f} ms: {exc}") from exc
+            arrived = time.monotonic()
+            self._last_frame_s = arrived
+            try:
+                frame = frameset_to_rgbd(self._rs, frames, self._align, self._filters, timestamp_s=arrived)
+            except RuntimeError as exc:
+                raise OperationError(f"camera {self.key}: processing the frame failed: {exc}") from exc
+        if self._lost_since is not None:
+            log.info("RealSense camera recovered after %.1f s (%d reconnects so far)",
+                     arrived - self._lost_since, self.reconnects)
+            self._lost_since = None
+            self._backoff_s = self.options.reconnect_initial_ms / 1000.0
+        return frame
+
+    def _check_lost(self, exc: Exception) -> None:
+        now = time.monotonic()
+        if now - self._last_frame_s < self.options.lost_after_ms / 1000.0:
+            return  # a slow frame, not (yet) a lost camera
+        self._stop()
+        if self._lost_since is None:
+            self._lost_since = now
+            log.warning("RealSense camera lost (no frame for %.1f s: %s); reconnecting",
+                        now - self._last_frame_s, exc)
+        self._retry_at = now + self._backoff_s
+        raise OperationError(f"camera {self.key}: camera lost (no frame for "
+                             f"{now - self._last_frame_s:.1f} s): {exc}") from exc
+
+    def _reconnect(self, deadline: float) -> None:
+        now = time.monotonic()
+        if self._retry_at > deadline:
+            time.sleep(max(0.0, deadline - now))
+            raise OperationError(f"camera {self.key}: camera lost, next reconnect try in "
+                                 f"{self._retry_at - now:.1f} s")
+        if self._retry_at > now:
+            time.sleep(self._retry_at - now)
+        try:
+            self._start()
+        except RuntimeError as exc:
+            self._backoff_s = min(self._backoff_s * 2, self.options.reconnect_max_ms / 1000.0)
+            self._retry_at = time.monotonic() + self._backoff_s
+            log.debug("RealSense reconnect failed (next in %.1f s): %s", self._backoff_s, exc)
+            raise OperationError(f"camera {self.key}: camera lost, reconnect failed: "
+                                 f"{self._describe_start_error(exc)}") from exc
+        self.reconnects += 1
