@@ -1,4 +1,4 @@
-"""Public API of the synthetic generator (implementation follows in this module).
+"""Public API of the synthetic generator.
 
 ``render_sample`` turns one scene description into an RGB-D frame with ground truth;
 ``approach_sequence`` yields the frames of a vehicle driving straight towards a carrier
@@ -8,20 +8,25 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import logging
+import zlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
-from appliance.catalogue import CarrierType, Catalogue
-from appliance.dataset import FrameRequest
-from appliance.domain import RGBDFrame
-from appliance.geometry import RigidTransform
+from appliance.catalogue import CarrierType, Catalogue, load_catalogue
+from appliance.dataset import DatasetWriter, FrameRequest
+from appliance.domain import Pose, RGBDFrame
+from appliance.geometry import RigidTransform, carrier_to_vehicle, pose_from_carrier_to_vehicle
+from appliance.synth.noise import colour_sensor, depth_sensor
+from appliance.synth.render import render
+from appliance.synth.sampling import sample_scene
+from appliance.synth.scene import SceneOptions, SceneSpec
 
-if TYPE_CHECKING:  # pragma: no cover
-    from appliance.synth.scene import SceneOptions, SceneSpec
+log = logging.getLogger(__name__)
 
 
 class CarrierTruth(NamedTuple):
@@ -57,7 +62,39 @@ def render_sample(spec: SceneSpec, catalogue: Catalogue | None = None) -> Render
     Deterministic: the same ``spec`` gives bit-identical images. ``catalogue`` defaults
     to ``load_catalogue()``; it must contain every carrier type named in ``spec``.
     """
-    raise NotImplementedError("render_sample: implementation in progress")
+    catalogue = catalogue or _default_catalogue()
+    out = render(spec)
+    rng = np.random.default_rng(spec.seed)
+    intr = spec.intrinsics
+    color = colour_sensor(out.color_linear, spec.lighting, rng)
+    depth = depth_sensor(out.depth_mm, out.ir_albedo, intr.fx, spec.depth_noise, rng)
+    vehicle_from_camera = spec.mounting.vehicle_from_camera()
+    frame = RGBDFrame(color, depth, intr, 1.0, 0.0, 0, vehicle_from_camera)
+    cam_from_world = spec.camera_from_world()
+    carriers: list[CarrierTruth] = []
+    target: int | None = None
+    landmarks = None
+    for oi, obj in enumerate(spec.objects):
+        if obj.kind != "carrier" or out.alone_px[oi] == 0:
+            continue  # not in view
+        ct = catalogue.get(obj.carrier_type or "")
+        m2c = cam_from_world.compose(carrier_to_vehicle(obj.placement))
+        if oi == spec.target:
+            target = len(carriers)
+            landmarks = intr.project(m2c.apply(ct.landmarks_model()))
+        carriers.append(CarrierTruth(ct, m2c, float(out.visible_px[oi]) / float(out.alone_px[oi])))
+    expected = pose_from_carrier_to_vehicle(spec.vehicle_from_world().compose(carrier_to_vehicle(spec.expected_world)))
+    request = FrameRequest(spec.request_type, expected, target)
+    return RenderedSample(frame, vehicle_from_camera, carriers, request, landmarks, out.depth_mm, spec)
+
+
+_CATALOGUE: list[Catalogue] = []
+
+
+def _default_catalogue() -> Catalogue:
+    if not _CATALOGUE:
+        _CATALOGUE.append(load_catalogue())
+    return _CATALOGUE[0]
 
 
 def approach_sequence(
@@ -80,7 +117,34 @@ def approach_sequence(
     ``frame.timestamp_s`` is ``k / fps`` and ``frame.frame_number`` is ``k``; the request
     asks for ``carrier_type`` with one perturbation held fixed in the world.
     """
-    raise NotImplementedError("approach_sequence: implementation in progress")
+    if frames < 1 or not (fps > 0) or not (start_depth_mm > end_depth_mm > 0):
+        raise ValueError("approach_sequence needs frames >= 1, fps > 0 and start_depth_mm > end_depth_mm > 0")
+    catalogue = catalogue or _default_catalogue()
+    name = carrier_type if isinstance(carrier_type, str) else carrier_type.name
+    catalogue.get(name)
+    # The scene is drawn as seen from the final vehicle pose (carrier near end_depth_mm, in view);
+    # the world frame is that final vehicle frame and the vehicle drives into it.
+    opt = (options or SceneOptions()).model_copy(update={
+        "depth_min_mm": end_depth_mm, "depth_max_mm": end_depth_mm + 1.0,
+        "no_carrier_share": 0.0, "occlusion_share": 0.0})
+    spec = sample_scene(rng, catalogue, opt, resolution, [name])
+    lateral0 = float(rng.uniform(-150, 150))
+    heading0 = float(rng.uniform(-3, 3))
+    travel = start_depth_mm - end_depth_mm
+    for k in range(frames):
+        s = k / (frames - 1) if frames > 1 else 1.0
+        pose = Pose(-travel * (1 - s), lateral0 * (1 - s) ** 2, heading0 * (1 - s))
+        sample = render_sample(spec.at_vehicle_pose(pose, int(rng.integers(0, 2**31 - 1))), catalogue)
+        sample.frame.timestamp_s = k / fps
+        sample.frame.frame_number = k
+        yield sample
+
+
+def frame_rng(seed: int, split: str, index: int) -> np.random.Generator:
+    """The generator of frame ``index``: independent of every other frame."""
+    if index < 0:
+        raise ValueError(f"frame index must be >= 0, got {index}")
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(split.encode()), int(index)])
 
 
 def generate(
@@ -94,6 +158,7 @@ def generate(
     options: SceneOptions | None = None,
     scene_size: int = 100,
     catalogue: Catalogue | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> int:
     """Write ``frames`` samples into ``out_dir`` (BOP layout, ``split``); returns frames written.
 
@@ -101,4 +166,26 @@ def generate(
     carrier types (names; default all). ``resolution`` (w, h) fixes the image size; None
     mixes 640x480, 848x480 and 1280x720.
     """
-    raise NotImplementedError("generate: implementation in progress")
+    catalogue = catalogue or _default_catalogue()
+    for t in types or []:
+        catalogue.get(t)
+    with DatasetWriter(out_dir, catalogue) as writer:
+        for i in range(frames):
+            scene_id, im_id = divmod(i, scene_size)
+            spec = sample_scene(frame_rng(seed, split, i), catalogue, options, resolution, types)
+            sample = render_sample(spec, catalogue)
+            sample.frame.frame_number = i
+            writer.add(split, scene_id, im_id, sample.frame, sample.vehicle_from_camera, list(sample.carriers),
+                       sample.request, {"synth": _tags(spec)})
+            if im_id == scene_size - 1:
+                writer.close_scene(split, scene_id)
+            if progress is not None:
+                progress(i + 1)
+    return frames
+
+
+def _tags(spec: SceneSpec) -> dict[str, object]:
+    m = spec.mounting
+    return {**spec.tags, "mounting": {"height_mm": round(m.z_mm, 1), "pitch_deg": round(m.pitch_deg, 2),
+                                      "roll_deg": round(m.roll_deg, 2), "yaw_deg": round(m.yaw_deg, 2)},
+            "seed": spec.seed}

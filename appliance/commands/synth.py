@@ -1,0 +1,68 @@
+"""``carrier-appliance synth``: write a labelled synthetic RGB-D dataset (BOP layout)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from appliance.catalogue import load_catalogue
+from appliance.errors import ConfigError
+
+RESOLUTION_CHOICES = {"640x480": (640, 480), "848x480": (848, 480), "1280x720": (1280, 720), "mixed": None}
+
+
+def _recording_available() -> bool:
+    return importlib.util.find_spec("appliance.recording") is not None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", type=Path, help="dataset folder to write (created; existing frames of the split are overwritten)")
+    p.add_argument("--frames", type=int, default=200, help="number of frames (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="random seed; frame i depends only on seed, split and i")
+    p.add_argument("--split", default="train", help="split name (folder under OUT), default train")
+    p.add_argument("--types", nargs="+", metavar="NAME", help="carrier types to request (default: all of the catalogue)")
+    p.add_argument("--resolution", choices=sorted(RESOLUTION_CHOICES), default="mixed",
+                   help="image size; mixed (default) draws 640x480, 848x480 and 1280x720")
+    p.add_argument("--scene-size", type=int, default=100, help="images per BOP scene folder (default 100)")
+    p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the built-in carrier_types/)")
+    p.add_argument("--preview", action="store_true", help="also write OUT/preview.png (contact sheet)")
+    if _recording_available():
+        p.add_argument("--recording", type=int, default=0, metavar="N",
+                       help="also write N RealSense .db3 approach recordings (15 fps) with ground truth to OUT/recordings")
+
+
+def run(args: argparse.Namespace) -> int:
+    from appliance.synth.generator import generate
+
+    if args.frames < 1:
+        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    if args.scene_size < 1:
+        raise ConfigError(f"--scene-size must be at least 1, got {args.scene_size}")
+    catalogue = load_catalogue(args.catalogue)
+    for name in args.types or []:
+        catalogue.get(name)
+    t0 = time.perf_counter()
+
+    def progress(n: int) -> None:
+        if n % 50 == 0 or n == args.frames:
+            rate = n / max(time.perf_counter() - t0, 1e-9)
+            print(f"\r{n}/{args.frames} frames ({rate:.1f} frames/s)", end="", file=sys.stderr, flush=True)
+
+    generate(args.out, args.frames, args.seed, args.split, args.types,
+             resolution=RESOLUTION_CHOICES[args.resolution], scene_size=args.scene_size, catalogue=catalogue,
+             progress=progress)
+    dt = time.perf_counter() - t0
+    print(file=sys.stderr)
+    print(f"wrote {args.frames} frames to {args.out / args.split} in {dt:.1f} s ({args.frames / dt:.1f} frames/s)")
+    if getattr(args, "recording", 0):
+        from appliance.synth.recordings import write_recordings
+        for path in write_recordings(args.out / "recordings", args.recording, args.seed, args.types, catalogue):
+            print(f"wrote {path}")
+    if args.preview:
+        from appliance.commands.preview import write_contact_sheet
+        path = write_contact_sheet(args.out, args.out / "preview.png", args.split, 12, catalogue)
+        print(f"wrote {path}")
+    return 0

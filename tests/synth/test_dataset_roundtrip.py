@@ -1,0 +1,69 @@
+"""The reader loads what the generator wrote; the commands run end to end; approach sequences."""
+
+import numpy as np
+
+from appliance.cli import main
+from appliance.dataset import DatasetReader
+from appliance.synth.generator import approach_sequence, frame_rng, generate, render_sample
+from appliance.synth.sampling import sample_scene
+
+
+def test_reader_loads_what_generate_wrote(tmp_path, catalogue):
+    n = 5
+    assert generate(tmp_path / "ds", n, seed=21, split="val", resolution=(640, 480), scene_size=3,
+                    catalogue=catalogue) == n
+    reader = DatasetReader(tmp_path / "ds", catalogue)
+    refs = reader.refs("val")
+    assert [(r.scene_id, r.im_id) for r in refs] == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)]
+    for i, ref in enumerate(refs):
+        loaded = reader.load(ref)
+        fresh = render_sample(sample_scene(frame_rng(21, "val", i), catalogue, None, (640, 480)), catalogue)
+        assert np.array_equal(loaded.frame.color, fresh.frame.color)
+        assert np.array_equal(loaded.frame.depth, fresh.frame.depth)
+        assert loaded.request.carrier_type == fresh.request.carrier_type
+        assert loaded.request.target == fresh.request.target
+        assert abs(loaded.request.expected.depth_mm - fresh.request.expected.depth_mm) < 1e-6
+        assert len(loaded.carriers) == len(fresh.carriers)
+        for a, b in zip(loaded.carriers, fresh.carriers):
+            assert a.carrier_type.name == b.carrier_type.name
+            assert np.allclose(a.model_to_camera.R, b.model_to_camera.R) and np.allclose(a.model_to_camera.t,
+                                                                                          b.model_to_camera.t)
+            assert abs(a.visible_fraction - b.visible_fraction) < 1e-3
+        np.testing.assert_allclose(loaded.vehicle_from_camera.t, fresh.vehicle_from_camera.t)
+        if fresh.request.target is not None:
+            assert loaded.true_pose() is not None
+
+
+def test_generate_is_deterministic(tmp_path, catalogue):
+    for d in ("a", "b"):
+        generate(tmp_path / d, 2, seed=4, resolution=(640, 480), catalogue=catalogue)
+    for name in ("rgb/000001.png", "depth/000001.png", "scene_gt.json", "scene_request.json", "scene_camera.json"):
+        assert (tmp_path / "a/train/000000" / name).read_bytes() == (tmp_path / "b/train/000000" / name).read_bytes()
+
+
+def test_synth_and_preview_commands(tmp_path, capsys):
+    out = tmp_path / "ds"
+    assert main(["synth", str(out), "--frames", "3", "--seed", "2", "--resolution", "640x480",
+                 "--types", "gitterbox", "--preview"]) == 0
+    assert (out / "preview.png").stat().st_size > 10_000
+    assert main(["preview", str(out), "--count", "2", "--out", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").exists()
+    assert main(["synth", str(out), "--frames", "1", "--types", "no_such_type"]) == 2
+    assert "no_such_type" in capsys.readouterr().err
+
+
+def test_approach_sequence_drives_towards_the_carrier(catalogue):
+    samples = list(approach_sequence(np.random.default_rng(8), "euro_pallet", 4, fps=15.0, catalogue=catalogue))
+    assert [s.frame.frame_number for s in samples] == [0, 1, 2, 3]
+    assert np.allclose([s.frame.timestamp_s for s in samples], [0, 1 / 15, 2 / 15, 3 / 15])
+    depths = []
+    for s in samples:
+        assert s.request.carrier_type == "euro_pallet"
+        depths.append(s.carriers[s.request.target].model_to_camera.t[2] if s.request.target is not None else None)
+    last = samples[-1]
+    assert last.request.target is not None
+    pose = last.carriers[last.request.target]
+    true = pose.model_to_camera
+    assert 700 < true.t[2] < 1400
+    first = [d for d in depths if d is not None][0]
+    assert first > 2500 and all(a > b for a, b in zip([d for d in depths if d], [d for d in depths if d][1:]))
