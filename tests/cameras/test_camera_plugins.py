@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
 import time
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from camera_samples import make_samples
 
 from appliance import registry
@@ -45,7 +45,7 @@ def make_camera(kind, recording, dataset, **extra) -> CameraSource:
     elif kind == "dataset":
         opts = {"path": dataset[0], **extra}
     else:
-        opts = {"width_px": 160, "height_px": 120, "frames_per_approach": N, "fps": 0, **extra}
+        opts = {"width_px": 96, "height_px": 72, "frames_per_approach": N, "fps": 0, **extra}
     return cls(cls.Options(**opts))
 
 
@@ -54,8 +54,6 @@ KINDS = ["realsense-playback", "dataset", "synthetic"]
 
 @pytest.fixture(params=KINDS)
 def kind(request):
-    if request.param == "synthetic":
-        pytest.importorskip("plugins.cameras.synthetic")
     return request.param
 
 
@@ -179,13 +177,42 @@ async def test_dataset_broken_image_is_an_operation_error(tmp_path, catalogue):
             await cam.frame_after(0.0, 5.0)
 
 
-def test_options_are_strict_and_described():
-    for kind in KINDS + ["realsense"]:
-        try:
-            cls = registry.load("cameras", kind)
-        except Exception:  # synthetic before the generator lands
-            continue
-        model = cls.Options
-        assert model.model_config.get("frozen") and model.model_config.get("extra") == "forbid"
-        for name, field in model.model_fields.items():
-            assert field.description, f"{kind}: option {name} has no description"
+@pytest.mark.parametrize("key", KINDS + ["realsense"])
+def test_options_are_strict_and_described(key):
+    cls = registry.load("cameras", key)
+    assert cls.key == key
+    model = cls.Options
+    assert model.model_config.get("frozen") and model.model_config.get("extra") == "forbid"
+    for name, field in model.model_fields.items():
+        assert field.description, f"{key}: option {name} has no description"
+    with pytest.raises(ValidationError, match="extra"):
+        model(**({"path": "x.db3"} if key in ("realsense-playback", "dataset") else {}), colour="red")
+
+
+def test_synthetic_options_and_bad_carrier_type():
+    cls = registry.load("cameras", "synthetic")
+    assert cls.Options().fps == 15.0
+    with pytest.raises(ValidationError, match="start_depth_mm"):
+        cls.Options(start_depth_mm=500, end_depth_mm=800)
+
+
+async def test_synthetic_unknown_carrier_type_is_named():
+    cls = registry.load("cameras", "synthetic")
+    with pytest.raises(InitialisationError, match=r"\['crate'\] are not in the catalogue"):
+        await cls(cls.Options(carrier_types=["euro_pallet", "crate"])).open()
+
+
+async def test_synthetic_follows_an_approach_and_moves_to_the_next_type():
+    cls = registry.load("cameras", "synthetic")
+    cam = cls(cls.Options(carrier_types=["euro_pallet", "gitterbox"], frames_per_approach=3, fps=0,
+                          width_px=96, height_px=72, seed=5))
+    async with cam:
+        gts = []
+        for _ in range(4):
+            f = await cam.frame_after(time.monotonic(), 10.0)
+            gts.append(cam.ground_truth_for(f.frame_number))
+        assert [g.frame_number for g in gts] == [0, 1, 2, 3]
+        assert [g.request.carrier_type for g in gts] == ["euro_pallet"] * 3 + ["gitterbox"]
+        depths = [g.true_pose().depth_mm for g in gts[:3]]
+        assert depths[0] > depths[1] > depths[2]  # driving towards the carrier
+        assert cam.approaches == 2
