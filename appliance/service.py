@@ -54,8 +54,8 @@ PIPELINE_PROBE_INTERVAL_S = 2.0
 WARMUP_RUNS = 3
 STATUS_SUMMARY_INTERVAL_S = 60.0
 
-# (request, result, frame or None) after every result, for the demo and tests.
-ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None], None]
+# (request, result, frame or None, arrived_s) after every result, for the demo, bench and tests.
+ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None, float], None]
 
 
 def handshake_settings(config: AppConfig) -> HandshakeSettings:
@@ -302,7 +302,7 @@ class Service:
         """Answer one request (or one continuous update) from a frame captured after ``arrived_s``."""
         fault = self.health()
         if fault is not None:
-            return self._finish(request, DetectionResult(fault, detail="appliance cannot serve"), None)
+            return self._finish(request, DetectionResult(fault, detail="appliance cannot serve"), None, arrived_s)
         new_request = request.request_id != self._last_logged_id
         if new_request and self.request_log is not None:
             self._last_logged_id = request.request_id
@@ -311,9 +311,9 @@ class Service:
         try:
             frame = await self.hub.frame_after(arrived_s, self.config.timeouts.camera_frame_timeout_ms / 1000.0)
         except OperationTimeout as exc:
-            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None)
+            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None, arrived_s)
         except OperationError as exc:
-            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None)
+            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None, arrived_s)
         vfc = frame.vehicle_from_camera or self.vehicle_from_camera
         raw_pose = None
         try:
@@ -331,7 +331,7 @@ class Service:
             self._pipeline_failures = 0
             age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
             result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms)
-        return self._finish(request, result, frame, vfc, raw_pose)
+        return self._finish(request, result, frame, arrived_s, vfc, raw_pose)
 
     def _pipeline_failed(self, request: DetectionRequest, result: DetectionResult) -> None:
         """One INTERNAL_ERROR answers that request; several in a row mean the pipeline is down."""
@@ -353,7 +353,7 @@ class Service:
             log.warning("request log: %s", exc)
 
     def _finish(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None,
-                vfc: RigidTransform | None = None, raw_pose: Pose | None = None) -> DetectionResult:
+                arrived_s: float, vfc: RigidTransform | None = None, raw_pose: Pose | None = None) -> DetectionResult:
         new = request.request_id != self._last_recorded_id or not request.continuous
         self._last_recorded_id = request.request_id
         self.stats.record(request, result, new_request=new)
@@ -365,7 +365,7 @@ class Service:
                                         vfc or self.vehicle_from_camera, envelope=self.config.envelope,
                                         raw_pose=raw_pose))
         if self.observer is not None:
-            self.observer(request, result, frame)
+            self.observer(request, result, frame, arrived_s)
         return result
 
     # ---------------------------------------------------------------- reporting

@@ -1,0 +1,82 @@
+"""The whole appliance in-process against a PLC simulator on loopback (demo, bench, tests).
+
+``loopback_appliance`` starts the real service (the configured PLC plugin, the
+given or configured camera and pipeline) with its PLC link moved to a free
+port on 127.0.0.1, and the PLC's end of the same protocol (appliance/plc/sim.py),
+and yields both once the appliance is READY. Nothing here is a stand-in: it is
+``carrier-appliance run`` with the PLC on the same machine.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+import time
+from collections.abc import AsyncIterator
+from typing import Any
+
+from appliance.config import AppConfig
+from appliance.errors import InitialisationError
+from appliance.plc.link import StatusBits
+from appliance.plc.plc_side import PlcSide
+from appliance.plc.sim import load_protocol
+from appliance.service import Service
+
+
+def free_loopback_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def with_loopback_plc(config: AppConfig, port: int, **overrides: Any) -> AppConfig:
+    """``config`` with its PLC link on 127.0.0.1:``port``."""
+    protocol = load_protocol(config.plc.plugin)
+    options = protocol.options(config.plc.options, **protocol.loopback_options(port), **overrides)
+    return config.model_copy(update={"plc": config.plc.model_copy(update={"options": options})})
+
+
+@contextlib.asynccontextmanager
+async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.0,
+                             **service_kwargs: Any) -> AsyncIterator[tuple[Service, PlcSide]]:
+    """The running service and the PLC side, READY seen by the PLC; stops both on exit."""
+    protocol = load_protocol(config.plc.plugin)
+    config = with_loopback_plc(config, free_loopback_port())
+    options = config.plc.options
+    role = getattr(options, "role", protocol.default_role)
+    side = protocol.plc_side(role, options)
+    service = Service(config, **service_kwargs)
+    side_open = False
+    if role == "client":  # the PLC is the server: it must listen before the appliance connects
+        await side.open()
+        side_open = True
+    task = asyncio.create_task(service.run(), name="appliance")
+    try:
+        deadline = time.monotonic() + ready_timeout_s
+        while not side_open:
+            try:
+                await side.open()
+                side_open = True
+            except InitialisationError:
+                if task.done() or time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.1)
+        while True:
+            if task.done():
+                task.result()  # raises the start-up error
+                raise InitialisationError("the appliance stopped during start-up")
+            block = await side.next_response(0.1)
+            if block.status & StatusBits.READY:
+                break
+            if time.monotonic() > deadline:
+                raise InitialisationError(f"the appliance did not become READY within {ready_timeout_s:.0f} s "
+                                          f"(status {service.status()['fault']})")
+        yield service, side
+    finally:
+        service.stop()
+        try:
+            await asyncio.wait_for(asyncio.shield(task), 30)
+        finally:
+            if side_open:
+                await side.close()
