@@ -24,7 +24,8 @@ CLOTHES = [(30, 30, 40), (40, 50, 90), (200, 90, 30), (220, 200, 40), (60, 60, 6
 
 
 def _app(rgb255, fine=0.05, grain=0.0, dirt=0.0, stereo=1.0) -> Appearance:
-    return Appearance(srgb_to_linear(rgb255), grain=grain, fine=fine, dirt=dirt, stereo=stereo)
+    rgb = srgb_to_linear(rgb255)
+    return Appearance(rgb, grain=grain, fine=fine, dirt=dirt, dirt_rgb=tuple(0.45 * c for c in rgb), stereo=stereo)
 
 
 def sample_floor(rng: np.random.Generator, target: Pose, target_width: float) -> Floor:
@@ -197,3 +198,42 @@ def sample_depth_noise(rng: np.random.Generator) -> DepthNoise:
                       min_range_mm=_u(rng, 400, 520), max_range_mm=_u(rng, 6000, 10000),
                       fatten_px=int(rng.integers(0, 4)), flying_prob=_u(rng, 0.1, 0.6),
                       dark_threshold=_u(rng, 0.004, 0.03), speckle=_u(rng, 0.0, 0.005))
+
+
+FILM = [(215, 215, 220), (200, 205, 210), (60, 60, 65)]
+
+
+def load_object(rng: np.random.Generator, ct, placement: Pose) -> SceneObject:
+    """Goods on (or in) a carrier: boxes, stretch-wrapped stacks, crates. Kept inside the
+    carrier's outline, so the front face stays as the catalogue describes it."""
+    w, L, h = ct.face.width_mm, ct.length_mm, ct.face.height_mm
+    if ct.see_through:        # mesh box: goods inside, seen through the mesh
+        x0, x1, y0, y1, z0, zmax = 60.0, L - 60, -w / 2 + 50, w / 2 - 50, 190.0, h - 60
+    elif h < 200:             # pallet: goods on the deck, set back a little from the front edge
+        x0, x1 = _u(rng, 0, 60), L - _u(rng, 0, 60)
+        y0, y1 = -w / 2 + _u(rng, 0, 60), w / 2 - _u(rng, 0, 60)
+        z0, zmax = h, h + _u(rng, 300, 1600)
+    else:                     # small load carrier: parts inside, below the rim
+        x0, x1, y0, y1, z0, zmax = 20.0, L - 20, -w / 2 + 20, w / 2 - 20, 8.0, h - 20
+    kind = rng.random()
+    if kind < 0.4:
+        a = _app(_choice(rng, CARDBOARD), fine=0.08, dirt=_u(rng, 0, 0.2))
+    elif kind < 0.7:
+        a = _app(_choice(rng, FILM), fine=_u(rng, 0.1, 0.3), stereo=0.6)
+    else:
+        a = _app(_choice(rng, BIN_COLOURS + [(150, 150, 150)]), fine=0.03, stereo=0.8)
+    nx, ny = int(rng.integers(1, 3)), int(rng.integers(1, 3))
+    boxes = []
+    dx, dy = (x1 - x0) / nx, (y1 - y0) / ny
+    for i in range(nx):
+        for j in range(ny):
+            if rng.random() < 0.15 and nx * ny > 1:
+                continue
+            top = z0 + (zmax - z0) * _u(rng, 0.4, 1.0)
+            gap = 0.0 if nx * ny == 1 else _u(rng, 0, 20)
+            boxes.append(Box((x0 + i * dx + gap, y0 + j * dy + gap, z0), (x0 + (i + 1) * dx - gap, y0 + (j + 1) * dy - gap,
+                                                                        top), 0,
+                             tint=(float(_u(rng, 0.9, 1.1)),) * 3))
+    if not boxes:
+        boxes.append(Box((x0, y0, z0), (x1, y1, zmax), 0))
+    return SceneObject("load", placement, tuple(boxes), (a,), None, (_u(rng, 0, 1e4), 0.0))

@@ -287,8 +287,8 @@ def _shade_background(spec: SceneSpec, cam_from_world: RigidTransform, intr: Cam
         Y = zc * _outer(R[1], xs, ys) + np.float32(t[1])
         m = 1.0 + fl.fine * tex(T["fine"], X * np.float32(1 / 4.0), Y * np.float32(1 / 4.0))
         m += fl.coarse * tex(T["blob2"], X * np.float32(1 / 12.0), Y * np.float32(1 / 12.0))
-        stain = tex(T["blob"], X * np.float32(1 / 10.0) + 91, Y * np.float32(1 / 10.0) + 17)
-        m *= 1.0 - np.clip(stain - np.float32(2.2 - 2 * fl.stains), 0, 0.6)
+        stain = tex(T["blob"], X * np.float32(1 / 20.0) + 91, Y * np.float32(1 / 20.0) + 17)
+        m *= 1.0 - 0.5 * np.clip(stain - np.float32(2.6 - 1.2 * fl.stains), 0, 0.6)
         if fl.joint_spacing_mm > 0:
             jw = np.maximum(np.float32(6.0), zc * px_mm * np.float32(0.6))
             sp = np.float32(fl.joint_spacing_mm)
@@ -373,7 +373,7 @@ def render(spec: SceneSpec) -> RenderOutput:
         m += P[_FINE] * tex(T["fine"], ga * np.float32(1 / 2.5), gb * np.float32(1 / 2.5))
         np.maximum(m, 0.2, out=m)
         blob = tex(T["blob2"], ga * np.float32(1 / 3.0), gb * np.float32(1 / 3.0))
-        dirtw = np.clip((blob - (1.6 - 3.2 * P[_DIRT])) * 1.2, 0, 0.85) * (P[_DIRT] > 0)
+        dirtw = np.clip((blob - (2.0 - 2.5 * P[_DIRT])) * 0.8, 0, 0.6) * (P[_DIRT] > 0)
         lum = np.zeros_like(m)
         for c in range(3):
             a = P[_R + c] * m

@@ -48,6 +48,7 @@ class SceneOptions(BaseModel):
     camera_height_min_mm: float = Field(250.0, gt=0, description="Lowest camera mounting height, mm.")
     camera_height_max_mm: float = Field(1200.0, gt=0, description="Highest camera mounting height, mm.")
     pitch_max_deg: float = Field(25.0, ge=0, le=60, description="Largest downward camera pitch, degrees.")
+    load_share: float = Field(0.45, ge=0, le=1, description="Carriers loaded with goods (on the deck or inside).")
     clutter_max: int = Field(8, ge=0, le=40, description="Most clutter boxes on the floor.")
 
 
@@ -228,8 +229,9 @@ def carrier_appearance(rng: np.random.Generator, ct: CarrierType) -> tuple[dict[
             rgb = base
             a = Appearance(rgb, grain=0.0, fine=_u(rng, 0.02, 0.06), dirt=dirt * 0.8,
                            dirt_rgb=(0.06, 0.05, 0.04), stereo=0.9)
-        if dark:
-            a = replace(a, rgb=_scale(a.rgb, 0.25), stereo=a.stereo * 0.5)
+        if dark:  # very dark variants: black plastic, dark paint, wet or oily wood
+            k = 0.45 if mat.surface == "wood" else 0.25
+            a = replace(a, rgb=_scale(a.rgb, k), stereo=a.stereo * 0.6)
         index[key] = len(out)
         out.append(a)
     return index, out

@@ -7,7 +7,7 @@ from appliance.synth.generator import frame_rng, render_sample
 from appliance.synth.sampling import sample_scene
 from appliance.synth.scene import PERTURBATIONS, SceneOptions
 
-PLAIN = SceneOptions(no_carrier_share=0.0, second_carrier_share=0.0, occlusion_share=0.0)
+PLAIN = SceneOptions(no_carrier_share=0.0, second_carrier_share=0.0, occlusion_share=0.0, load_share=0.0)
 
 
 def _depth_tolerance_mm(z: float, fx: float) -> float:
