@@ -34,7 +34,8 @@ class PoseSettings(_Settings):
         4000, ge=50, le=1_000_000,
         description="At most this many reference-region points go into the plane fit (evenly subsampled).")
     edge_refinement: bool = Field(
-        True, description="Refine the landmarks along the face's depth edges before estimating the pose.")
+        True, description="Locate the face's side edges on depth and colour (sub-pixel) for the lateral offset; "
+                          "off: the landmarks alone give it (less accurate).")
     edge_search_mm: float = Field(
         40.0, gt=0, le=500, description="Edge refinement searches this far either side of each face edge, mm.")
     pnp_cross_check: bool = Field(
@@ -42,6 +43,42 @@ class PoseSettings(_Settings):
                           "estimate; their disagreement is checked by validity.max_disagreement_*.")
     random_seed: int = Field(
         0, ge=0, description="Seed of the RANSAC sampler, so that the same frame gives the same pose.")
+    face_mask_margin_px: float = Field(
+        2.0, ge=0, le=20,
+        description="Face pixels used for the plane fit keep this far (pixels, on top of reference_region_shrink_mm "
+                    "for reference regions) from every hole and border of the solid face, so that landmark error "
+                    "and depth edge blur do not pull in background.")
+    max_grid_pixels: int = Field(
+        12000, ge=500, le=1_000_000,
+        description="The face's bounding box is sampled on a regular grid of at most this many pixels (bounds the "
+                    "time per frame on near carriers).")
+    depth_noise_at_1m_mm: float = Field(
+        2.0, gt=0, le=100,
+        description="Expected depth noise (one sigma) at 1 m; stereo noise grows with the square of the distance. "
+                    "Sets the plane inlier band and the residual limit, not the reported uncertainty "
+                    "(that comes from the measured residuals), mm.")
+    plane_inlier_sigmas: float = Field(
+        3.0, gt=0, le=20,
+        description="Plane inlier band: the larger of plane_inlier_distance_mm and this many expected noise sigmas.")
+    depth_noise_correlation_px: float = Field(
+        10.0, ge=1, le=100,
+        description="Spatial correlation length of the depth noise, pixels (stereo matching windows); the plane "
+                    "fit's uncertainty treats blocks of this size as clusters of correlated noise (cluster-robust "
+                    "covariance), so that neighbouring pixels are not counted as independent evidence.")
+    edge_min_score: float = Field(
+        0.8, gt=0, le=1, description="Share of pixels either side of a row's depth edge that must be off / on the "
+                                     "face plane for the row to count (0..1).")
+    edge_colour_search_px: int = Field(
+        3, ge=0, le=20, description="The colour edge is looked for this far either side of the depth edge, pixels.")
+    edge_min_colour_step: float = Field(
+        12.0, ge=0, le=765,
+        description="Smallest colour step (sum of |R|,|G|,|B| differences of neighbouring pixels) accepted as the "
+                    "colour edge; below it the depth edge is used.")
+    edge_sigma_floor_px: float = Field(
+        0.15, ge=0, le=5, description="Uncertainty an edge keeps however many rows agree (systematic edge bias), pixels.")
+    edge_max_rows: int = Field(40, ge=3, le=1000, description="At most this many image rows are searched per edge.")
+    landmark_sigma_px: float = Field(
+        2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
 
     @model_validator(mode="after")
     def _depth_range(self) -> PoseSettings:
@@ -56,17 +93,22 @@ class ValiditySettings(_Settings):
     min_landmark_confidence: float = Field(
         0.5, ge=0, le=1, description="Every one of the four landmarks needs at least this confidence (0..1).")
     face_width_tolerance_mm: float = Field(
-        40.0, ge=0, description="The measured face width may differ from the catalogue's by this much, mm "
+        20.0, ge=0, description="The measured face width may differ from the catalogue's by this much, mm "
                                 "(the larger of this and face_width_tolerance_pct applies).")
     face_width_tolerance_pct: float = Field(
-        5.0, ge=0, le=100, description="The same, in % of the catalogue face width.")
+        2.0, ge=0, le=100, description="The same, in % of the catalogue face width (tight enough to tell an 800 mm "
+                                       "Euro pallet from an 835 mm mesh box).")
     face_height_tolerance_mm: float = Field(
         30.0, ge=0, description="The measured face height may differ from the catalogue's by this much, mm "
                                 "(the larger of this and face_height_tolerance_pct applies).")
     face_height_tolerance_pct: float = Field(
         10.0, ge=0, le=100, description="The same, in % of the catalogue face height.")
     max_plane_residual_mm: float = Field(
-        15.0, gt=0, description="RMS distance of the plane-fit inliers from the fitted face plane, at most, mm.")
+        15.0, gt=0, description="RMS distance of the plane-fit inliers from the fitted face plane, at most, mm "
+                                "(the larger of this and max_plane_residual_sigmas expected noise sigmas applies).")
+    max_plane_residual_sigmas: float = Field(
+        2.5, gt=0, le=20, description="The same, in expected depth-noise sigmas at the carrier's distance "
+                                      "(pose.depth_noise_at_1m_mm, growing with distance squared).")
     min_inlier_share: float = Field(
         0.6, ge=0, le=1, description="Share of reference-region depth points that are plane inliers, at least (0..1).")
     min_depth_coverage: float = Field(
@@ -82,3 +124,26 @@ class ValiditySettings(_Settings):
         100.0, ge=0,
         description="Two carriers side by side whose face centres are closer than this to the expected position "
                     "difference cannot be told apart: the answer is LOW_CONFIDENCE rather than a guess, mm.")
+    no_carrier_confidence: float = Field(
+        0.2, ge=0, le=1, description="Below this mean landmark confidence the detector saw no carrier: NO_CARRIER.")
+    min_quad_area_px: float = Field(
+        40.0, ge=0, description="The landmark quadrilateral must be convex, in TL, TR, BR, BL order and at least "
+                                "this large, pixels^2.")
+    require_both_edges: bool = Field(
+        True, description="Both side edges of the face must be found on depth/colour; off: one edge plus the "
+                          "catalogue width may give the offset.")
+    min_edge_row_share: float = Field(
+        0.5, ge=0, le=1, description="Share of the searched rows in which a side edge must be found (0..1).")
+    disagreement_sigmas: float = Field(
+        3.0, gt=0, le=50, description="Independent estimates may also differ by this many combined sigmas "
+                                      "(the larger of this and max_disagreement_* applies).")
+    uncertainty_sigmas: float = Field(
+        3.0, ge=0, le=20,
+        description="VALID needs this many one-sigma uncertainties of each pose element to fit inside its tolerance "
+                    "(1 % of depth, 1 degree, or the carrier type's override); far, small faces fail this first.")
+    neighbour_max_gap_mm: float = Field(
+        400.0, ge=0, le=5000, description="A second face on the same plane beginning within this gap beside the "
+                                          "found carrier counts as a neighbour, mm.")
+    neighbour_depth_window_mm: float = Field(
+        250.0, gt=0, le=2000, description="A neighbour's face pixels lie within this distance of the found face "
+                                          "plane (allows for its own yaw), mm.")

@@ -1,0 +1,210 @@
+"""``carrier-appliance eval DATASET``: the whole perception path on every frame, scored.
+
+Each frame is processed as a PLC request would be (carrier type code and expected pose
+from scene_request.json) by the same ``Pipeline`` the service runs, and scored against
+the ground truth per perturbation class, carrier type and depth bucket (see
+appliance.pose.scoring). ``--method both`` runs the study's method on the same frames in
+the same run, side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from appliance.catalogue import load_catalogue
+from appliance.dataset import DatasetReader, Sample
+from appliance.domain import DetectionRequest
+from appliance.errors import ApplianceError, ConfigError
+from appliance.pipeline import Pipeline
+from appliance.pose import report, scoring
+from appliance.pose.oracle import ORACLE_LABEL, OracleLandmarkDetector, parse_oracle_spec, true_landmarks
+from appliance.pose.settings import PoseSettings, ValiditySettings
+from appliance.pose.validity import Envelope, within_envelope
+from appliance.geometry import pose_error_within_tolerance
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "data" / "models"
+MODEL = MODELS_DIR / "landmarks.onnx"
+PAPER_MODEL = MODELS_DIR / "landmarks_paper.onnx"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset", type=Path, help="dataset folder in the BOP carrier layout")
+    p.add_argument("--split", help="only this split (default: every split)")
+    p.add_argument("--detector", default=None,
+                   help="landmark source: onnx (default when the shipped model exists) or "
+                        "oracle[:sigma_px] (ground-truth landmarks plus noise: tests pose and validity, not the product)")
+    p.add_argument("--method", choices=("ours", "paper", "both"), default="both",
+                   help="ours, the study's method (paper), or both side by side (default)")
+    p.add_argument("--predictions", type=Path, help="write one JSON line per frame (ours; with --method both the "
+                                                    "study's go to FILE with .paper before the suffix)")
+    p.add_argument("--json", type=Path, help="write the summary as JSON")
+    p.add_argument("--plots", type=Path, help="folder for error-vs-distance and error-vs-yaw PNGs (needs matplotlib)")
+    p.add_argument("--config", type=Path, help="appliance configuration (pose, validity, envelope, detector); default: built-in")
+    p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
+    p.add_argument("--limit", type=int, help="only the first N frames")
+
+
+def _load_settings(path: Path | None) -> tuple[PoseSettings, ValiditySettings, Any, Any]:
+    if path is None:
+        return PoseSettings(), ValiditySettings(), Envelope(), None
+    try:
+        from appliance.config import load_config
+    except ImportError as exc:
+        raise ConfigError(f"--config needs appliance.config, which is not available: {exc}") from exc
+    cfg = load_config(path)
+    return cfg.pose, cfg.validity, cfg.envelope, cfg.detector
+
+
+def _onnx_detector(model_path: Path, options: dict[str, Any] | None = None):
+    from appliance import registry
+
+    cls = registry.load("detectors", "onnx")
+    opts = {"model_path": str(model_path), **(options or {})}
+    det = cls(opts)
+    det.load()
+    return det
+
+
+def _detectors(args: argparse.Namespace, detector_cfg: Any) -> tuple[Any, str, Any, str]:
+    """(ours detector, its label, paper detector, its label)."""
+    spec = args.detector or ("onnx" if MODEL.exists() else "oracle")
+    if spec == "onnx":
+        path = Path(getattr(detector_cfg, "model_path", MODEL)) if detector_cfg is not None else MODEL
+        if not path.exists():
+            raise ApplianceError(f"--detector onnx: no model at {path}; use --detector oracle[:sigma_px]")
+        ours = _onnx_detector(path, getattr(detector_cfg, "options", None) or None)
+        ours_label = f"onnx model {path.name}"
+        oracle_opts = parse_oracle_spec("oracle")
+    elif spec.startswith("oracle"):
+        try:
+            oracle_opts = parse_oracle_spec(spec)
+        except ValueError as exc:
+            raise ApplianceError(f"--detector: {exc}") from exc
+        ours = OracleLandmarkDetector(oracle_opts)
+        ours_label = f"{ORACLE_LABEL} (sigma {oracle_opts.sigma_px:g} px)"
+    else:
+        raise ApplianceError(f"--detector {spec!r}: expected onnx or oracle[:sigma_px]")
+    if PAPER_MODEL.exists():
+        paper = _onnx_detector(PAPER_MODEL, {"head": "regression"})
+        paper_label = f"study's regression head {PAPER_MODEL.name}"
+    else:
+        paper = ours if isinstance(ours, OracleLandmarkDetector) else OracleLandmarkDetector(oracle_opts)
+        paper_label = (f"{ORACLE_LABEL} (sigma {oracle_opts.sigma_px:g} px; {PAPER_MODEL.name} not shipped)")
+    return ours, ours_label, paper, paper_label
+
+
+def _prediction(sample: Sample, result, latency_ms: float) -> dict[str, Any]:
+    pose = result.pose if result.valid else None
+
+    def num(x: float | None) -> float | None:
+        return None if x is None or not math.isfinite(x) else round(float(x), 4)
+
+    return {"split": sample.ref.split, "scene_id": sample.ref.scene_id, "im_id": sample.ref.im_id,
+            "result_code": int(result.code), "valid": bool(result.valid),
+            "depth_mm": num(pose.depth_mm if pose else None), "offset_mm": num(pose.offset_mm if pose else None),
+            "yaw_deg": num(pose.yaw_deg if pose else None), "confidence": num(result.confidence if pose else None),
+            "latency_ms": round(latency_ms, 4)}
+
+
+def run(args: argparse.Namespace) -> int:
+    catalogue = load_catalogue(args.catalogue)
+    pose_s, val_s, envelope, det_cfg = _load_settings(args.config)
+    reader = DatasetReader(args.dataset, catalogue)
+    refs = reader.refs(args.split)
+    if args.limit:
+        refs = refs[: args.limit]
+    if not refs:
+        raise ApplianceError(f"{args.dataset}: no frames{f' in split {args.split}' if args.split else ''}")
+    ours_det, ours_label, paper_det, paper_label = _detectors(args, det_cfg)
+    methods = ["ours", "paper"] if args.method == "both" else [args.method]
+    pipes = {"ours": Pipeline(catalogue, ours_det, pose_s, val_s, envelope, "ours"),
+             "paper": Pipeline(catalogue, paper_det, pose_s, val_s, envelope, "paper")}
+    labels = {"ours": ours_label, "paper": paper_label}
+    scores: dict[str, list[scoring.FrameScore]] = {m: [] for m in methods}
+    pred_files = {}
+    if args.predictions:
+        args.predictions.parent.mkdir(parents=True, exist_ok=True)
+        for m in methods:
+            path = args.predictions if m == methods[0] else args.predictions.with_name(
+                f"{args.predictions.stem}.{m}{args.predictions.suffix}")
+            pred_files[m] = open(path, "w", encoding="utf-8")
+    try:
+        for i, ref in enumerate(refs):
+            sample = reader.load(ref)
+            if sample.request is None:
+                print(f"eval: {ref.split}/{ref.scene_id}/{ref.im_id}: no scene_request entry, skipped", file=sys.stderr)
+                continue
+            ct = catalogue.get(sample.request.carrier_type)
+            request = DetectionRequest(ct.code, sample.request.expected, request_id=i % 65535 + 1)
+            true = sample.true_pose()
+            target = sample.target
+            truth_px = true_landmarks(target.carrier_type, target.model_to_camera, sample.frame) if target else None
+            for det in {id(ours_det): ours_det, id(paper_det): paper_det}.values():
+                if isinstance(det, OracleLandmarkDetector):
+                    det.set_truth(truth_px, f"{ref.split}/{ref.scene_id}/{ref.im_id}")
+            klass = scoring.perturbation_class(sample.request.expected, true)
+            ref_depth = true.depth_mm if true else sample.request.expected.depth_mm
+            for m in methods:
+                trace = pipes[m].process_traced(sample.frame, request, sample.vehicle_from_camera)
+                r = trace.result
+                fs = scoring.FrameScore(
+                    klass=klass, carrier_type=ct.name, bucket=scoring.depth_bucket(ref_depth),
+                    in_envelope=true is not None and within_envelope(true, sample.request.expected, envelope),
+                    has_target=true is not None, valid=r.valid, code=r.code.name, stage_ms=r.stage_ms,
+                    true_depth_mm=true.depth_mm if true else math.nan, true_yaw_deg=true.yaw_deg if true else math.nan)
+                if r.valid and true is not None:
+                    fs.error = r.pose.minus(true)
+                    tol = ct.tolerance
+                    fs.within = pose_error_within_tolerance(fs.error, true.depth_mm, tol.depth_pct or 1.0,
+                                                            tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
+                    fs.sigma = r.uncertainty
+                scores[m].append(fs)
+                if m in pred_files:
+                    pred_files[m].write(json.dumps(_prediction(sample, r, r.stage_ms.get("total", 0.0))) + "\n")
+    finally:
+        for f in pred_files.values():
+            f.close()
+
+    summary = {"dataset": str(args.dataset), "split": args.split, "frames": len(scores[methods[0]]),
+               "methods": {}}
+    for m in methods:
+        ss = scores[m]
+        summary["methods"][m] = {
+            "landmarks": labels[m],
+            "all": scoring.summarise(ss),
+            "by_class": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "klass").items(), key=_cls_order)},
+            "by_type": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "carrier_type").items())},
+            "by_depth": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "bucket").items())},
+            "targets": [{"target": t, "met": ok, "measured": v} for t, ok, v in scoring.targets(ss)],
+        }
+    summary["study"] = {"by_class": scoring.STUDY, "positioning_ms": scoring.STUDY_POSITIONING_MS,
+                        "total_ms": scoring.STUDY_TOTAL_MS}
+    report.print_report(summary, methods)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(_clean(summary), indent=1), encoding="utf-8")
+    if args.plots:
+        for path in report.plots(scores, args.plots, labels):
+            print(f"plot: {path}")
+    return 0
+
+
+def _cls_order(item: tuple[str, Any]) -> int:
+    order = list(scoring.CLASSES) + [scoring.NO_CARRIER]
+    return order.index(item[0]) if item[0] in order else len(order)
+
+
+def _clean(x: Any) -> Any:
+    """JSON has no NaN: None instead."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

@@ -1,0 +1,128 @@
+"""The perception path as one pure function: frame + request -> result.
+
+``Pipeline.process`` is what the service, ``eval``, ``bench`` and the demo all call, so
+what is measured is what runs on the vehicle:
+
+    landmarks (detector plugin; it derives its own region of interest from the request)
+    -> pose (plane, edges, regions, PnP, neighbours; appliance.pose.estimator)
+    -> validity (result code, VALID; appliance.pose.validity)
+
+It never raises for a bad frame or request: an unknown carrier type is
+UNKNOWN_CARRIER_TYPE, an expected pose that is not finite BAD_REQUEST, a detector or
+estimator failure INTERNAL_ERROR with the reason in ``detail``. Per-stage wall times
+(ms) are in ``stage_ms``. ``method="paper"`` runs the study's positioning instead
+(appliance.pose.paper), which has no validity checks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.catalogue import Catalogue
+from appliance.detector import LandmarkDetector
+from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
+from appliance.geometry import RigidTransform
+from appliance.pose.estimator import PoseEstimate, PoseEstimator
+from appliance.pose.paper import PaperPositioner
+from appliance.pose.settings import PoseSettings, ValiditySettings
+from appliance.pose.validity import Envelope, EnvelopeLike, judge
+
+log = logging.getLogger(__name__)
+
+METHODS = ("ours", "paper")
+
+
+@dataclass(slots=True)
+class Trace:
+    """What ``process_traced`` saw on the way: the estimate even when the result is not valid."""
+
+    result: DetectionResult
+    estimate: PoseEstimate | None = None
+    raw_pose: Pose | None = None   # the pose computed, valid or not
+
+
+class Pipeline:
+    def __init__(self, catalogue: Catalogue, detector: LandmarkDetector, pose: PoseSettings | None = None,
+                 validity: ValiditySettings | None = None, envelope: EnvelopeLike | None = None,
+                 method: str = "ours") -> None:
+        if method not in METHODS:
+            raise ValueError(f"method {method!r}: expected one of {', '.join(METHODS)}")
+        self.catalogue = catalogue
+        self.detector = detector
+        self.pose_settings = pose or PoseSettings()
+        self.validity = validity or ValiditySettings()
+        self.envelope = envelope or Envelope()
+        self.method = method
+        self.estimator = PoseEstimator(self.pose_settings, self.validity)
+        self.paper = PaperPositioner(self.pose_settings)
+
+    def process(self, frame: RGBDFrame, request: DetectionRequest,
+                vehicle_from_camera: RigidTransform | None = None) -> DetectionResult:
+        """The result for one request on one frame (blocking; never raises for bad input)."""
+        return self.process_traced(frame, request, vehicle_from_camera).result
+
+    def process_traced(self, frame: RGBDFrame, request: DetectionRequest,
+                       vehicle_from_camera: RigidTransform | None = None) -> Trace:
+        t0 = time.perf_counter()
+        stage: dict[str, float] = {}
+
+        def done(code: ResultCode, detail: str = "", **kw: object) -> DetectionResult:
+            stage["total"] = (time.perf_counter() - t0) * 1000.0
+            return DetectionResult(code, detail=detail, stage_ms=dict(stage), **kw)  # type: ignore[arg-type]
+
+        carrier = self.catalogue.by_code(int(request.carrier_type))
+        if carrier is None:
+            return Trace(done(ResultCode.UNKNOWN_CARRIER_TYPE,
+                              f"carrier type {request.carrier_type} is not in the catalogue "
+                              f"(known: {', '.join(f'{t.code} {t.name}' for t in self.catalogue)})"))
+        if not request.expected.is_finite():
+            return Trace(done(ResultCode.BAD_REQUEST, "expected pose is not a finite number"))
+        T = vehicle_from_camera or frame.vehicle_from_camera
+        if T is None:
+            return Trace(done(ResultCode.INTERNAL_ERROR, "no camera mounting (vehicle_from_camera) for this frame"))
+
+        t = time.perf_counter()
+        try:
+            landmarks = self.detector.detect(frame, carrier, request.expected, T)
+        except Exception as exc:  # any detector failure is this request's INTERNAL_ERROR, not the service's
+            log.debug("detector failed", exc_info=True)
+            return Trace(done(ResultCode.INTERNAL_ERROR, f"landmark detector failed: {type(exc).__name__}: {exc}"))
+        stage["landmarks"] = (time.perf_counter() - t) * 1000.0
+        if not isinstance(landmarks, Landmarks):
+            return Trace(done(ResultCode.INTERNAL_ERROR, f"landmark detector returned {type(landmarks).__name__}"))
+
+        try:
+            if self.method == "paper":
+                return self._paper(frame, carrier, landmarks, T, stage, done)
+            t = time.perf_counter()
+            est = self.estimator.estimate(frame, landmarks, carrier, T)
+            stage["pose"] = (time.perf_counter() - t) * 1000.0
+            t = time.perf_counter()
+            verdict = judge(est, landmarks, request.expected, self.validity, self.envelope)
+            stage["validity"] = (time.perf_counter() - t) * 1000.0
+        except Exception as exc:  # a bug or a frame we did not foresee: answer, log, keep serving
+            log.warning("pose estimation failed on frame %s: %s", frame.frame_number, exc, exc_info=True)
+            return Trace(done(ResultCode.INTERNAL_ERROR, f"pose estimation failed: {type(exc).__name__}: {exc}",
+                              landmarks=landmarks))
+        valid = verdict.code is ResultCode.OK
+        result = done(verdict.code, verdict.detail, pose=est.pose if valid else None,
+                      confidence=verdict.confidence, landmarks=landmarks,
+                      uncertainty=est.sigma)
+        return Trace(result, est, est.pose)
+
+    def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,
+               stage: dict[str, float], done) -> Trace:
+        t = time.perf_counter()
+        res = self.paper.estimate(frame, landmarks, carrier, T)
+        stage["pose"] = (time.perf_counter() - t) * 1000.0
+        stage["validity"] = 0.0
+        if res.pose is None or not res.pose.is_finite():
+            return Trace(done(ResultCode.NO_CARRIER, res.detail or "no pose", landmarks=landmarks))
+        conf = float(np.clip(np.mean(landmarks.confidence), 0.0, 1.0)) if math.isfinite(
+            float(np.mean(landmarks.confidence))) else 0.0
+        return Trace(done(ResultCode.OK, "", pose=res.pose, confidence=conf, landmarks=landmarks), None, res.pose)

@@ -1,0 +1,205 @@
+"""Pose of the carrier from its landmarks, the aligned depth, the camera model and the catalogue.
+
+Evidence, all gathered on the region of the landmark quadrilateral only:
+
+- the front-face plane, fitted robustly (RANSAC + weighted least squares) to the depth
+  points of the face's *solid* parts (catalogue parts minus mesh, shrunk away from holes):
+  yaw and depth, with their covariance;
+- the face's left and right edges on depth and colour (sub-pixel): the lateral position;
+- the study's reference regions (mean depth per region): yaw and depth again;
+- perspective-n-point of the four corners with the floor constraint: a pose that uses no
+  depth at all;
+- a look beside the face for a second carrier.
+
+``fuse`` combines plane and edges into the reported pose and its one-sigma uncertainty;
+validity then judges all of it. Nothing here decides VALID.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from appliance.catalogue import CarrierType
+from appliance.domain import Landmarks, Pose, RGBDFrame
+from appliance.geometry import RigidTransform
+from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent
+from appliance.pose.face import FaceModel, ViewGeometry, apply_h, face_model, homography
+from appliance.pose.fuse import Fused, fuse
+from appliance.pose.neighbours import Neighbour, find_neighbours
+from appliance.pose.plane import LineFit, fit_face_line
+from appliance.pose.pnp import PnPResult, solve_floor_pnp
+from appliance.pose.settings import PoseSettings, ValiditySettings
+
+
+@dataclass(slots=True)
+class PoseEstimate:
+    """Everything the estimator found; ``pose`` is None when it could not estimate one."""
+
+    face: FaceModel
+    pose: Pose | None = None
+    sigma: Pose | None = None
+    failure: str = ""
+    mm_per_px: float = math.nan
+    quad_area_px: float = 0.0
+    depth_coverage: float = 0.0
+    n_points: int = 0
+    plane: LineFit | None = None
+    plane_noise_mm: float = math.nan       # expected noise sigma at the face's distance
+    left: EdgeFit | None = None
+    right: EdgeFit | None = None
+    lateral_source: str = ""               # "edges", "left edge", "right edge", "landmarks"
+    width_mm: float = math.nan             # measured between the two edges
+    height_mm: float = math.nan            # top minus bottom landmarks on the plane
+    bottom_z_mm: float = math.nan          # bottom landmarks' height above the floor
+    pnp: PnPResult | None = None
+    regions: Pose | None = None            # study-style regions (yaw, depth; offset from the fused lateral)
+    regions_used: int = 0
+    neighbours: list[Neighbour] = field(default_factory=list)
+
+
+class PoseEstimator:
+    def __init__(self, settings: PoseSettings | None = None, validity: ValiditySettings | None = None) -> None:
+        self.settings = settings or PoseSettings()
+        self.validity = validity or ValiditySettings()
+
+    def noise_mm(self, z_mm: float) -> float:
+        return self.settings.depth_noise_at_1m_mm * (z_mm / 1000.0) ** 2
+
+    def estimate(self, frame: RGBDFrame, landmarks: Landmarks, carrier: CarrierType,
+                 vehicle_from_camera: RigidTransform) -> PoseEstimate:
+        s = self.settings
+        fm = face_model(carrier)
+        est = PoseEstimate(face=fm)
+        pts = np.asarray(landmarks.points, dtype=float)
+        if not np.all(np.isfinite(pts)):
+            est.failure = "landmarks are not finite"
+            return est
+        est.quad_area_px = _quad_area(pts)
+        try:
+            H = homography(fm.corners_yz(), pts)
+            Hinv = np.linalg.inv(H)
+        except np.linalg.LinAlgError:
+            est.failure = "landmarks are degenerate (no face homography)"
+            return est
+        width_px = 0.5 * (np.linalg.norm(pts[1] - pts[0]) + np.linalg.norm(pts[2] - pts[3]))
+        if width_px < 2:
+            est.failure = "landmark quadrilateral is too small"
+            return est
+        est.mm_per_px = mm_px = fm.width_mm / width_px
+        view = ViewGeometry(frame.intrinsics, vehicle_from_camera)
+
+        # Grid over the quadrilateral's bounding box, clipped to the image.
+        img_h, img_w = frame.depth.shape
+        u0, v0 = max(int(math.floor(pts[:, 0].min())), 0), max(int(math.floor(pts[:, 1].min())), 0)
+        u1, v1 = min(int(math.ceil(pts[:, 0].max())) + 1, img_w), min(int(math.ceil(pts[:, 1].max())) + 1, img_h)
+        if u1 <= u0 or v1 <= v0:
+            est.failure = "landmarks lie outside the image"
+            return est
+        stride = max(1, int(math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / s.max_grid_pixels))))
+        vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
+        uu, vv = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
+        fy, fz = apply_h(Hinv, uu, vv)
+        solid = fm.solid(fy, fz, s.face_mask_margin_px * mm_px)
+        n_solid = int(solid.sum())
+        if n_solid < 8:
+            est.failure = "no solid face area inside the landmarks"
+            return est
+        us, vs, ys, zs = uu[solid], vv[solid], fy[solid], fz[solid]
+        d = frame.depth[vs.astype(np.int64), us.astype(np.int64)].astype(np.float64) * frame.depth_scale_mm
+        ok = (d >= s.min_valid_depth_mm) & (d <= s.max_valid_depth_mm)
+        est.depth_coverage = float(ok.mean())
+        us, vs, ys, zs, d = us[ok], vs[ok], ys[ok], zs[ok], d[ok]
+        if d.size > s.plane_max_points:
+            keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
+            us, vs, ys, zs, d = us[keep], vs[keep], ys[keep], zs[keep], d[keep]
+        est.n_points = int(d.size)
+        if d.size < 8:
+            est.failure = "too few depth pixels on the face"
+            return est
+        P = view.points(us, vs, d)
+        z_med = float(np.median(d))
+        est.plane_noise_mm = self.noise_mm(z_med)
+        inlier = max(s.plane_inlier_distance_mm, s.plane_inlier_sigmas * est.plane_noise_mm)
+        block = max(s.depth_noise_correlation_px, 1.0)
+        clusters = (us // block).astype(np.int64) * 100003 + (vs // block).astype(np.int64)
+        rng = np.random.default_rng(s.random_seed)
+        line = fit_face_line(P[:, 0], P[:, 1], d, inlier_mm=inlier, iterations=s.plane_ransac_iterations,
+                             rng=rng, clusters=clusters)
+        est.plane = line
+        if line is None:
+            est.failure = "no face plane in the depth at the landmarks"
+            return est
+        normal, rho = line.normal()
+        t = tangent(normal)
+
+        # Lateral evidence: side edges, else the landmarks on the plane.
+        lm_s, lm_z = _on_plane(view, pts, normal, rho)
+        if s.edge_refinement:
+            params = EdgeParams(search_mm=s.edge_search_mm, on_plane_mm=inlier, min_score=s.edge_min_score,
+                                colour_search_px=s.edge_colour_search_px, min_colour_step=s.edge_min_colour_step,
+                                sigma_floor_px=s.edge_sigma_floor_px, max_rows=s.edge_max_rows)
+            est.left, est.right = refine_edges(frame, view, fm, H, normal, rho, mm_px, params)
+        min_share = self.validity.min_edge_row_share
+        good_l = est.left is not None and est.left.rows >= 3 and est.left.share >= min_share
+        good_r = est.right is not None and est.right.rows >= 3 and est.right.share >= min_share
+        if good_l and good_r:
+            est.width_mm = est.left.s_mm - est.right.s_mm
+        lm_width = 0.5 * ((lm_s[0] - lm_s[1]) + (lm_s[3] - lm_s[2]))
+        fused: Fused = fuse(line, normal, rho, fm.width_mm, view.centre,
+                            est.left if good_l else None, est.right if good_r else None,
+                            float(np.mean(lm_s)), s.landmark_sigma_px * mm_px / 2.0)
+        est.pose, est.sigma, est.lateral_source = fused.pose, fused.sigma, fused.source
+        if not good_l or not good_r:
+            est.width_mm = lm_width if not (good_l or good_r) else est.width_mm
+        est.height_mm = float(0.5 * ((lm_z[0] - lm_z[3]) + (lm_z[1] - lm_z[2])))
+        est.bottom_z_mm = float(0.5 * (lm_z[2] + lm_z[3]))
+
+        # Study-style reference regions on the same pixels: a second yaw and depth.
+        reg = fm.region_of(ys, zs, s.reference_region_shrink_mm + s.face_mask_margin_px * mm_px)
+        est.regions, est.regions_used = _regions_estimate(reg, P, fused.centre_s, normal, rho, t, len(fm.region_names))
+
+        if s.pnp_cross_check:
+            est.pnp = solve_floor_pnp(pts, fm.corners_model(), frame.intrinsics, vehicle_from_camera,
+                                      est.pose, s.landmark_sigma_px)
+        s_left = est.left.s_mm if good_l else fused.centre_s + fm.width_mm / 2
+        s_right = est.right.s_mm if good_r else fused.centre_s - fm.width_mm / 2
+        est.neighbours = find_neighbours(frame, view, fm, normal, rho, s_left, s_right, mm_px,
+                                         self.validity.neighbour_max_gap_mm, self.validity.neighbour_depth_window_mm)
+        return est
+
+
+def _quad_area(p: np.ndarray) -> float:
+    """Signed area (shoelace) of TL, TR, BR, BL in image coordinates; positive for the right order."""
+    x, y = p[:, 0], p[:, 1]
+    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
+    """Along-face coordinate and height of the landmark rays' intersections with the face plane."""
+    zp = view.plane_depth(pts[:, 0], pts[:, 1], normal, rho)
+    P = view.points(pts[:, 0], pts[:, 1], zp)
+    return P[:, :2] @ tangent(normal), P[:, 2]
+
+
+def _regions_estimate(reg: np.ndarray, P: np.ndarray, centre_s: float, normal: np.ndarray, rho: float,
+                      t: np.ndarray, n_regions: int) -> tuple[Pose | None, int]:
+    used = reg >= 0
+    if used.sum() < 2:
+        return None, 0
+    counts = np.bincount(reg[used], minlength=n_regions)
+    present = counts > 0
+    if present.sum() < 2:
+        return None, int(present.sum())
+    mx = np.bincount(reg[used], weights=P[used, 0], minlength=n_regions)[present] / counts[present]
+    my = np.bincount(reg[used], weights=P[used, 1], minlength=n_regions)[present] / counts[present]
+    if np.ptp(my) < 1.0:
+        return None, int(present.sum())
+    b, a = np.polyfit(my, mx, 1)
+    yaw = -math.atan(b)
+    # Origin: the fused lateral position, moved onto this estimate's line.
+    o = rho * normal + centre_s * t
+    x_at = a + b * o[1]
+    return Pose(float(x_at), float(o[1]), math.degrees(yaw)), int(present.sum())

@@ -1,0 +1,167 @@
+"""The carrier's front face as the estimator sees it: solid areas, reference regions, image mapping.
+
+Face coordinates are model (y, z) on the plane x = 0: y to the left, z up from the floor.
+Solid areas are the front parts that are not see-through mesh; a per-type distance map in
+face coordinates (distance from each point to the nearest non-solid point) turns "is this
+pixel on solid face, at least m mm from any hole or border" into one table lookup.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from appliance.catalogue import CarrierType
+from appliance.geometry import CameraIntrinsics, RigidTransform
+
+# Resolution of the per-type face maps, mm per cell.
+_CELL_MM = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class FaceModel:
+    """Geometry of one carrier type's front face, precomputed for lookups."""
+
+    name: str
+    width_mm: float
+    height_mm: float
+    see_through: bool
+    regions: np.ndarray          # (R, 4) y_min, y_max, z_min, z_max of the reference regions
+    region_names: tuple[str, ...]
+    solid_dist_mm: np.ndarray     # (nz, ny) distance to the nearest non-solid point, mm
+    region_label: np.ndarray      # (nz, ny) int16 index of the reference region, -1 outside
+    region_dist_mm: np.ndarray    # (nz, ny) distance to the region's border, mm
+    tolerance: tuple[float, float, float]  # depth %, offset %, yaw deg
+
+    def corners_yz(self) -> np.ndarray:
+        """(4, 2) face coordinates of TL, TR, BR, BL."""
+        hw, h = self.width_mm / 2.0, self.height_mm
+        return np.array([[hw, h], [-hw, h], [-hw, 0.0], [hw, 0.0]])
+
+    def corners_model(self) -> np.ndarray:
+        yz = self.corners_yz()
+        return np.column_stack([np.zeros(4), yz])
+
+    def cells(self, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Cell indices (iz, iy) of face points and whether they lie on the face map at all."""
+        iy = np.floor((y + self.width_mm / 2.0) / _CELL_MM).astype(np.int64) + 1
+        iz = np.floor(z / _CELL_MM).astype(np.int64) + 1
+        nz, ny = self.solid_dist_mm.shape
+        inside = (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
+        return np.clip(iz, 0, nz - 1), np.clip(iy, 0, ny - 1), inside
+
+    def solid(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
+        iz, iy, inside = self.cells(y, z)
+        return inside & (self.solid_dist_mm[iz, iy] > margin_mm)
+
+    def region_of(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
+        """Reference-region index of each face point, -1 outside every (shrunk) region."""
+        iz, iy, inside = self.cells(y, z)
+        lab = self.region_label[iz, iy].astype(np.int64)
+        ok = inside & (lab >= 0) & (self.region_dist_mm[iz, iy] > margin_mm)
+        return np.where(ok, lab, -1)
+
+
+def _rect_raster(rects: list[tuple[float, float, float, float]], w: float, h: float) -> np.ndarray:
+    """Per-rect masks on the cell grid (which has a one-cell empty border)."""
+    ny = int(math.ceil(w / _CELL_MM)) + 2
+    nz = int(math.ceil(h / _CELL_MM)) + 2
+    yc = (np.arange(ny) - 1 + 0.5) * _CELL_MM - w / 2.0
+    zc = (np.arange(nz) - 1 + 0.5) * _CELL_MM
+    masks = np.zeros((len(rects), nz, ny), dtype=bool)
+    for k, (y0, y1, z0, z1) in enumerate(rects):
+        masks[k] = ((zc >= z0) & (zc <= z1))[:, None] & ((yc >= y0) & (yc <= y1))[None, :]
+    return masks
+
+
+def _distance_mm(mask: np.ndarray) -> np.ndarray:
+    dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)
+    return dist.astype(np.float32) * np.float32(_CELL_MM)
+
+
+_CACHE: dict[tuple[str, int, int], FaceModel] = {}
+
+
+def face_model(carrier: CarrierType) -> FaceModel:
+    """The (cached) face model of a carrier type."""
+    key = (carrier.name, carrier.code, id(carrier))
+    fm = _CACHE.get(key)
+    if fm is not None:
+        return fm
+    w, h = carrier.face.width_mm, carrier.face.height_mm
+    hw = w / 2.0
+    solid_rects = [(max(p.min_mm[1], -hw), min(p.max_mm[1], hw), max(p.min_mm[2], 0.0), min(p.max_mm[2], h))
+                   for p in carrier.front_parts() if p.kind != "mesh" and p.min_mm[2] < h]
+    masks = _rect_raster(solid_rects, w, h)
+    solid = masks.any(axis=0)
+    regions = [(r.y_min_mm, r.y_max_mm, r.z_min_mm, r.z_max_mm) for r in carrier.reference_regions]
+    rmasks = _rect_raster(regions, w, h)
+    label = np.full(solid.shape, -1, dtype=np.int16)
+    rdist = np.zeros(solid.shape, dtype=np.float32)
+    for k in range(len(regions)):
+        label[rmasks[k]] = k
+        rdist = np.maximum(rdist, _distance_mm(rmasks[k]))
+    tol = carrier.tolerance
+    fm = FaceModel(
+        name=carrier.name, width_mm=w, height_mm=h, see_through=carrier.see_through,
+        regions=np.array(regions, dtype=float), region_names=tuple(r.name for r in carrier.reference_regions),
+        solid_dist_mm=_distance_mm(solid), region_label=label, region_dist_mm=rdist,
+        tolerance=(tol.depth_pct or 1.0, tol.offset_pct or 1.0, tol.yaw_deg or 1.0),
+    )
+    if len(_CACHE) > 64:
+        _CACHE.clear()
+    _CACHE[key] = fm
+    return fm
+
+
+def homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """3x3 H with dst ~ H @ src for four point pairs (float64 DLT, no OpenCV float32 rounding)."""
+    A = np.zeros((8, 8))
+    b = np.zeros(8)
+    for i in range(4):
+        x, y = src[i]
+        u, v = dst[i]
+        A[2 * i] = [x, y, 1, 0, 0, 0, -u * x, -u * y]
+        A[2 * i + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
+        b[2 * i], b[2 * i + 1] = u, v
+    h = np.linalg.solve(A, b)
+    return np.append(h, 1.0).reshape(3, 3)
+
+
+def apply_h(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+
+
+@dataclass(frozen=True, slots=True)
+class ViewGeometry:
+    """Camera model of one frame in the vehicle frame: centre and per-pixel rays."""
+
+    intrinsics: CameraIntrinsics
+    vehicle_from_camera: RigidTransform
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.vehicle_from_camera.t
+
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Vehicle-frame rays (..., 3) scaled so that their camera-z component is 1."""
+        k = self.intrinsics
+        d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], axis=-1)
+        return d @ self.vehicle_from_camera.R.T
+
+    def points(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
+        """Vehicle-frame points of pixels with camera depth ``z_cam`` (mm)."""
+        return self.centre + self.rays(u, v) * z_cam[..., None]
+
+    def plane_depth(self, u: np.ndarray, v: np.ndarray, normal_xy: np.ndarray, rho: float) -> np.ndarray:
+        """Camera depth at which each pixel's ray meets the vertical plane n.p = rho (inf when parallel)."""
+        k = self.intrinsics
+        n = np.array([normal_xy[0], normal_xy[1], 0.0])
+        m = self.vehicle_from_camera.R.T @ n
+        denom = m[0] * (u - k.cx) / k.fx + m[1] * (v - k.cy) / k.fy + m[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return (rho - float(n @ self.centre)) / denom

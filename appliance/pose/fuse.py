@@ -1,0 +1,68 @@
+"""Combine the face plane (yaw, depth) with the lateral evidence into one pose and its uncertainty.
+
+The plane gives the face's line seen from above with a covariance; the side edges give
+where along that line the face sits. The carrier origin is the point of the line midway
+between the edges. Uncertainty propagates to first order:
+
+- depth: the line's depth at the origin's lateral position (intercept and slope terms),
+  plus the lateral error times sin(yaw);
+- offset: the lateral error along the face, plus the depth error times the slope of the
+  viewing ray (edge points slide along their rays when the plane moves);
+- yaw: the slope's.
+
+Landmark-only lateral positions are used only when no edge was found, with the
+landmark noise as their uncertainty, and are labelled so validity can refuse them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.domain import Pose
+from appliance.pose.edges import EdgeFit, tangent
+from appliance.pose.plane import LineFit
+
+# Manufacturing spread of a carrier's face width (one sigma) when one edge and the
+# catalogue width place the centre, mm.
+WIDTH_SIGMA_MM = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class Fused:
+    pose: Pose
+    sigma: Pose
+    source: str
+    centre_s: float
+
+
+def fuse(line: LineFit, normal: np.ndarray, rho: float, width_mm: float, camera_centre: np.ndarray,
+         left: EdgeFit | None, right: EdgeFit | None, landmark_s: float, landmark_sigma_mm: float) -> Fused:
+    if left is not None and right is not None:
+        s_c = 0.5 * (left.s_mm + right.s_mm)
+        var_s = 0.25 * (left.sigma_mm ** 2 + right.sigma_mm ** 2)
+        source = "edges"
+    elif left is not None:
+        s_c = left.s_mm - width_mm / 2.0
+        var_s = left.sigma_mm ** 2 + WIDTH_SIGMA_MM ** 2
+        source = "left edge"
+    elif right is not None:
+        s_c = right.s_mm + width_mm / 2.0
+        var_s = right.sigma_mm ** 2 + WIDTH_SIGMA_MM ** 2
+        source = "right edge"
+    else:
+        s_c = landmark_s
+        var_s = landmark_sigma_mm ** 2
+        source = "landmarks"
+    o = rho * normal + s_c * tangent(normal)
+    X, Y = float(o[0]), float(o[1])
+    psi = line.yaw_rad
+    var_x = line.var_x_at(Y) + math.sin(psi) ** 2 * var_s
+    dx = X - float(camera_centre[0])
+    slope = (Y - float(camera_centre[1])) / dx if abs(dx) > 1.0 else 0.0
+    var_y = math.cos(psi) ** 2 * var_s + slope ** 2 * var_x
+    pose = Pose(X, Y, math.degrees(psi))
+    sigma = Pose(math.sqrt(var_x), math.sqrt(var_y), math.degrees(line.sigma_yaw_rad))
+    return Fused(pose, sigma, source, s_c)

@@ -1,0 +1,140 @@
+"""Robust fit of the carrier's front-face plane to depth points.
+
+The carrier stands on the floor, so its front face is a vertical plane: seen from
+above (vehicle x, y) it is a line ``x = x0 + a + b (y - y0)`` with ``yaw = -atan(b)``.
+Two parameters instead of three make the fit better conditioned, and centring on the
+weighted mean keeps intercept and slope uncorrelated, so the uncertainty of the depth
+at any lateral position follows directly.
+
+RANSAC (vectorised over all hypotheses) rejects pockets, see-through openings and
+background that the landmark mask let in; weighted least squares on the inliers (weights
+1/Z^4, because stereo depth noise grows with Z^2) gives the estimate and its covariance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class LineFit:
+    """Top-view line of the face plane and its quality."""
+
+    x0: float              # weighted mean x of the inliers, mm
+    y0: float              # weighted mean y of the inliers, mm
+    a: float               # intercept at y0 (relative to x0), mm
+    b: float               # slope dx/dy
+    var_a: float           # mm^2
+    var_b: float
+    rms_mm: float          # RMS distance of the inliers from the line
+    n_points: int
+    n_inliers: int
+    inlier_mask: np.ndarray
+
+    @property
+    def inlier_share(self) -> float:
+        return self.n_inliers / self.n_points if self.n_points else 0.0
+
+    @property
+    def yaw_rad(self) -> float:
+        return -math.atan(self.b)
+
+    @property
+    def sigma_yaw_rad(self) -> float:
+        return math.sqrt(self.var_b) / (1.0 + self.b * self.b)
+
+    def normal(self) -> tuple[np.ndarray, float]:
+        """Unit normal (cos yaw, sin yaw) and rho with n . p = rho for points on the face."""
+        s = math.sqrt(1.0 + self.b * self.b)
+        n = np.array([1.0, -self.b]) / s
+        rho = (self.x0 + self.a - self.b * self.y0) / s
+        return n, rho
+
+    def x_at(self, y: float) -> float:
+        return self.x0 + self.a + self.b * (y - self.y0)
+
+    def var_x_at(self, y: float) -> float:
+        return self.var_a + (y - self.y0) ** 2 * self.var_b
+
+
+def fit_face_line(
+    x: np.ndarray, y: np.ndarray, z_cam: np.ndarray, *, inlier_mm: float, iterations: int,
+    rng: np.random.Generator, clusters: np.ndarray | None = None, max_hypothesis_points: int = 600,
+) -> LineFit | None:
+    """Fit the face line to vehicle-frame points (x, y) whose camera depth is ``z_cam``.
+
+    ``inlier_mm``: distance (along x) that counts as on the plane. ``clusters``: an id per
+    point (image blocks about one noise-correlation length wide); stereo depth noise is
+    spatially correlated (block matching), so the covariance is the cluster-robust
+    (sandwich) one whenever that is larger than the independent-noise one. None when there
+    are too few points or no hypothesis is supported.
+    """
+    n = x.size
+    if n < 8:
+        return None
+    w = (1000.0 / np.maximum(z_cam, 1.0)) ** 4
+    # Hypotheses from random point pairs, scored on a subsample (same result, bounded cost).
+    idx = rng.integers(0, n, size=(iterations, 2))
+    dy = y[idx[:, 0]] - y[idx[:, 1]]
+    good = np.abs(dy) > 1e-3 * (np.ptp(y) + 1.0)
+    if not good.any():
+        return None
+    idx, dy = idx[good], dy[good]
+    b = (x[idx[:, 0]] - x[idx[:, 1]]) / dy
+    b = np.clip(b, -3.0, 3.0)  # beyond +-72 deg is not a carrier face we could approach
+    c = x[idx[:, 0]] - b * y[idx[:, 0]]
+    sub = np.linspace(0, n - 1, min(n, max_hypothesis_points)).astype(np.int64)
+    res = np.abs(x[sub][None, :] - c[:, None] - b[:, None] * y[sub][None, :]) * np.sqrt(1.0 / (1.0 + b * b))[:, None]
+    score = (res < inlier_mm).sum(axis=1)
+    best = int(np.argmax(score))
+    if score[best] < 4:
+        return None
+    b_best, c_best = float(b[best]), float(c[best])
+    inl = np.abs(x - c_best - b_best * y) / math.sqrt(1 + b_best * b_best) < inlier_mm
+    fit = None
+    for _ in range(3):  # refine: WLS on inliers, then re-select inliers with the refined line
+        if inl.sum() < 4:
+            return None
+        fit = _wls(x, y, w, inl, None)
+        s = math.sqrt(1 + fit.b * fit.b)
+        r = np.abs(x - fit.x0 - fit.a - fit.b * (y - fit.y0)) / s
+        new = r < inlier_mm
+        if np.array_equal(new, inl):
+            break
+        inl = new
+    if fit is None or inl.sum() < 4:
+        return None
+    return _wls(x, y, w, inl, clusters)
+
+
+def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray, clusters: np.ndarray | None) -> LineFit:
+    xs, ys, ws = x[inl], y[inl], w[inl]
+    W = ws.sum()
+    x0 = float((ws * xs).sum() / W)
+    y0 = float((ws * ys).sum() / W)
+    dy = ys - y0
+    Syy = float((ws * dy * dy).sum())
+    b = float((ws * dy * (xs - x0)).sum() / Syy) if Syy > 0 else 0.0
+    a = 0.0  # with centred coordinates the WLS intercept is exactly 0 at (x0, y0)
+    r = xs - x0 - b * dy
+    m = xs.size
+    # Independent noise: covariance of (a, b) is s2 * diag(1/W, 1/Syy).
+    s2 = float((ws * r * r).sum() / max(m - 2, 1))
+    rms = float(math.sqrt((r * r).mean()) / math.sqrt(1 + b * b))
+    var_a = s2 / W
+    var_b = s2 / Syy if Syy > 0 else math.inf
+    if clusters is not None and m > 8:
+        # Cluster-robust sandwich: score sums per cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal.
+        _, cid = np.unique(clusters[inl], return_inverse=True)
+        nc = int(cid.max()) + 1
+        if nc >= 3:
+            g0 = np.bincount(cid, weights=ws * r, minlength=nc)
+            g1 = np.bincount(cid, weights=ws * r * dy, minlength=nc)
+            corr = nc / (nc - 2.0)
+            var_a = max(var_a, float((g0 * g0).sum()) * corr / (W * W))
+            if Syy > 0:
+                var_b = max(var_b, float((g1 * g1).sum()) * corr / (Syy * Syy))
+    return LineFit(x0, y0, a, b, var_a, var_b, rms, int(x.size), int(m), inl)

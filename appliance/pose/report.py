@@ -1,0 +1,125 @@
+"""Printing and plotting of eval's summary (tables side by side with the study's)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from appliance.pose import scoring
+
+
+def _f(x: float, fmt: str = ".2f") -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+def _p(x: float) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.1%}"
+
+
+_HEAD = (f"{'group':<18}{'frames':>7}{'avail':>8}{'in-tol':>8}{'elem':>7}{'false-v':>8}{'no-car ok':>10}"
+         f"{'depth mm':>16}{'offset mm':>16}{'yaw deg':>14}{'p+v p99':>9}")
+
+
+def _row(name: str, s: dict) -> str:
+    def mp(k: str, fmt: str) -> str:
+        return f"{_f(s.get('mean_abs_' + k, math.nan), fmt)}/{_f(s.get('p95_abs_' + k, math.nan), fmt)}"
+
+    lat = s["latency_ms"].get("pose+validity", {}).get("p99", math.nan)
+    return (f"{name:<18}{s['frames']:>7}{_p(s['availability']):>8}{_p(s['within_tolerance_frames']):>8}"
+            f"{_p(s.get('within_tolerance_elements', math.nan)):>7}{_p(s['false_valid_rate']):>8}"
+            f"{_p(s['no_carrier_not_valid']):>10}{mp('depth_mm', '.2f'):>16}{mp('offset_mm', '.2f'):>16}"
+            f"{mp('yaw_deg', '.3f'):>14}{_f(lat):>9}")
+
+
+def print_report(summary: dict, methods: list[str]) -> None:
+    print(f"eval {summary['dataset']}" + (f" split {summary['split']}" if summary.get("split") else "")
+          + f": {summary['frames']} frames")
+    print("columns: avail = valid share of frames whose target lies in the envelope; in-tol / elem = frames / pose "
+          "elements within tolerance among valid results; false-v = valid but wrong (out of tolerance or no target) "
+          "among all frames; no-car ok = no-carrier frames not valid; errors mean/p95 of |found - true| among valid; "
+          "p+v p99 = pose + validity latency, ms")
+    for m in methods:
+        ms = summary["methods"][m]
+        title = "OURS" if m == "ours" else "STUDY'S METHOD (reimplemented)"
+        print()
+        print(f"== {title} -- landmarks: {ms['landmarks']}")
+        if "ORACLE" in ms["landmarks"]:
+            print("   ** ORACLE LANDMARKS, not the product: these figures test pose and validity in isolation **")
+        print(_HEAD)
+        print(_row("all", ms["all"]))
+        for section in ("by_class", "by_type", "by_depth"):
+            for k, s in ms[section].items():
+                print(_row(k, s))
+        lat = ms["all"]["latency_ms"]
+        print("latency ms (p50/p99): " + ", ".join(f"{k} {_f(v['p50'])}/{_f(v['p99'])}" for k, v in lat.items()))
+        codes = ms["all"]["result_codes"]
+        print("result codes: " + ", ".join(f"{k} {v}" for k, v in sorted(codes.items())))
+        cal = ms["all"].get("within_2_sigma")
+        if cal and m == "ours":
+            print(f"uncertainty check: |error| <= 2 sigma for {cal[0]:.1%} (depth), {cal[1]:.1%} (offset), "
+                  f"{cal[2]:.1%} (yaw) of valid results (95.4 % if the sigmas are honest)")
+        if m == "ours":
+            print("targets:")
+            for t in ms["targets"]:
+                print(f"  [{'met' if t['met'] else 'NOT MET'}] {t['target']}: {t['measured']}")
+    print()
+    print("== side by side: mean |error| depth mm / offset mm / yaw deg, and pose elements within tolerance")
+    print(f"{'class':<10}" + "".join(f"{h:>34}" for h in ["study (published)"] + [
+        "ours" if m == "ours" else "study method (ours re-run)" for m in methods]))
+    for k in scoring.CLASSES:
+        st = scoring.STUDY.get(k)
+        cells = [f"{st['depth_mm']:.2f} / {st['offset_mm']:.2f} / {st['yaw_deg']:.2f}  {st['elements_within']:.1%}"
+                 if st else "-"]
+        for m in methods:
+            s = summary["methods"][m]["by_class"].get(k)
+            if not s or "mean_abs_depth_mm" not in s:
+                cells.append("-")
+                continue
+            cells.append(f"{s['mean_abs_depth_mm']:.2f} / {s['mean_abs_offset_mm']:.2f} / {s['mean_abs_yaw_deg']:.2f}"
+                         f"  {_p(s['within_tolerance_elements'])}")
+        print(f"{k:<10}" + "".join(f"{c:>34}" for c in cells))
+    print(f"study timing: positioning {scoring.STUDY_POSITIONING_MS} ms, whole approach {scoring.STUDY_TOTAL_MS} ms "
+          "per frame (its hardware)")
+
+
+def plots(scores: dict[str, list[scoring.FrameScore]], out_dir: Path, labels: dict[str, str]) -> list[Path]:
+    """error_vs_distance.png and error_vs_yaw.png: |error| of valid results per method."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as exc:
+        from appliance.errors import PluginUnavailable
+
+        raise PluginUnavailable("--plots needs matplotlib (pip install 'carrier-appliance[test]')") from exc
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, xkey, xlabel in (("error_vs_distance.png", "true_depth_mm", "true depth (mm)"),
+                               ("error_vs_yaw.png", "true_yaw_deg", "true yaw (deg)")):
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+        for m, ss in scores.items():
+            pts = [s for s in ss if s.error is not None]
+            x = [getattr(s, xkey) for s in pts]
+            for ax, (attr, unit) in zip(axes, (("depth_mm", "mm"), ("offset_mm", "mm"), ("yaw_deg", "deg"))):
+                ax.scatter(x, [abs(getattr(s.error, attr)) for s in pts], s=6, alpha=0.6,
+                           label=f"{m}: {labels.get(m, '')}"[:60])
+                ax.set_xlabel(xlabel)
+                ax.set_ylabel(f"|{attr.split('_')[0]} error| ({unit})")
+                ax.set_yscale("log")
+                ax.grid(True, alpha=0.3)
+        if xkey == "true_depth_mm":
+            import numpy as np
+
+            d = np.linspace(800, 3000, 50)
+            for ax in axes[:2]:
+                ax.plot(d, d * 0.01, "k--", lw=1, label="tolerance (1 % of depth)")
+            axes[2].axhline(1.0, color="k", ls="--", lw=1, label="tolerance (1 deg)")
+        axes[0].legend(fontsize=7)
+        fig.suptitle("valid results only")
+        fig.tight_layout()
+        path = out_dir / name
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written

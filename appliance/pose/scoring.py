@@ -1,0 +1,155 @@
+"""Scoring of pipeline results against ground truth (used by ``carrier-appliance eval``).
+
+A frame's perturbation class comes from |expected - true| alone (the larger of the depth
+and offset differences), so any dataset in the layout can be scored: <= 1 mm "exact",
+<= 50 mm "0-5 cm", <= 100 mm "0-10 cm", else "0-20 cm"; frames without a target are
+"no carrier". Tolerance: |depth error| and |offset error| <= 1 % of the true depth,
+|yaw error| <= 1 degree, or the carrier type's override.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from appliance.domain import Pose
+
+CLASSES = ("exact", "0-5 cm", "0-10 cm", "0-20 cm")
+NO_CARRIER = "no carrier"
+DEPTH_BUCKETS = ((800.0, 1500.0), (1500.0, 2200.0), (2200.0, 3000.0))
+
+# The study's Table "Evaluation results at different positioning tolerances" (mean errors) and the
+# share of pose elements within tolerance from its text; its positioning took 21.8 ms, the whole
+# approach 55.8 ms per frame.
+STUDY = {
+    "exact": {"depth_mm": 4.22, "offset_mm": 12.64, "yaw_deg": 0.53, "elements_within": 0.806},
+    "0-5 cm": {"depth_mm": 2.38, "offset_mm": 15.47, "yaw_deg": 0.41, "elements_within": 0.729},
+    "0-10 cm": {"depth_mm": 70.10, "offset_mm": 60.60, "yaw_deg": 9.36, "elements_within": 0.33},
+}
+STUDY_POSITIONING_MS = 21.8
+STUDY_TOTAL_MS = 55.8
+
+
+def perturbation_class(expected: Pose, true: Pose | None) -> str:
+    if true is None:
+        return NO_CARRIER
+    d = max(abs(expected.depth_mm - true.depth_mm), abs(expected.offset_mm - true.offset_mm))
+    if d <= 1.0:
+        return "exact"
+    if d <= 50.0:
+        return "0-5 cm"
+    if d <= 100.0:
+        return "0-10 cm"
+    return "0-20 cm"
+
+
+def depth_bucket(depth_mm: float) -> str:
+    for lo, hi in DEPTH_BUCKETS:
+        if lo <= depth_mm < hi or (hi == DEPTH_BUCKETS[-1][1] and depth_mm == hi):
+            return f"{lo / 1000:.1f}-{hi / 1000:.1f} m"
+    return "other depth"
+
+
+@dataclass(slots=True)
+class FrameScore:
+    """One frame, one method."""
+
+    klass: str
+    carrier_type: str
+    bucket: str
+    in_envelope: bool          # has a target, and the target lies in the envelope around the expected pose
+    has_target: bool
+    valid: bool
+    code: str
+    error: Pose | None = None  # found - true, when valid and a target exists
+    within: tuple[bool, bool, bool] | None = None
+    sigma: Pose | None = None
+    true_depth_mm: float = math.nan
+    true_yaw_deg: float = math.nan
+    stage_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def frame_within(self) -> bool:
+        return self.within is not None and all(self.within)
+
+
+def _pct(values: np.ndarray, q: float) -> float:
+    return float(np.percentile(values, q)) if values.size else math.nan
+
+
+def summarise(scores: list[FrameScore]) -> dict:
+    """Figures of one group of frames (see module docstring and eval's help)."""
+    n = len(scores)
+    env = [s for s in scores if s.in_envelope]
+    valid_t = [s for s in scores if s.valid and s.has_target]
+    no_c = [s for s in scores if not s.has_target]
+    false_valid = [s for s in scores if s.valid and (not s.has_target or not s.frame_within)]
+    out: dict = {"frames": n, "target_in_envelope": len(env), "valid": sum(s.valid for s in scores)}
+    out["availability"] = sum(s.valid for s in env) / len(env) if env else math.nan
+    out["within_tolerance_frames"] = sum(s.frame_within for s in valid_t) / len(valid_t) if valid_t else math.nan
+    if valid_t:
+        w = np.array([s.within for s in valid_t], dtype=float)
+        out["within_tolerance_depth"], out["within_tolerance_offset"], out["within_tolerance_yaw"] = \
+            (float(x) for x in w.mean(axis=0))
+        out["within_tolerance_elements"] = float(w.mean())
+        e = np.abs(np.array([[s.error.depth_mm, s.error.offset_mm, s.error.yaw_deg] for s in valid_t]))
+        for i, k in enumerate(("depth_mm", "offset_mm", "yaw_deg")):
+            out[f"mean_abs_{k}"] = float(e[:, i].mean())
+            out[f"p95_abs_{k}"] = _pct(e[:, i], 95)
+        sig = [s for s in valid_t if s.sigma is not None]
+        if sig:
+            z = np.array([[abs(s.error.depth_mm) / max(s.sigma.depth_mm, 1e-9),
+                           abs(s.error.offset_mm) / max(s.sigma.offset_mm, 1e-9),
+                           abs(s.error.yaw_deg) / max(s.sigma.yaw_deg, 1e-9)] for s in sig])
+            out["within_2_sigma"] = [float(x) for x in (z <= 2.0).mean(axis=0)]
+    out["false_valid_rate"] = len(false_valid) / n if n else math.nan
+    out["false_valid"] = len(false_valid)
+    out["no_carrier_frames"] = len(no_c)
+    out["no_carrier_not_valid"] = sum(not s.valid for s in no_c) / len(no_c) if no_c else math.nan
+    stages = sorted({k for s in scores for k in s.stage_ms})
+    out["latency_ms"] = {}
+    for k in stages:
+        vals = np.array([s.stage_ms[k] for s in scores if k in s.stage_ms])
+        out["latency_ms"][k] = {"p50": _pct(vals, 50), "p99": _pct(vals, 99)}
+    pv = np.array([s.stage_ms.get("pose", 0.0) + s.stage_ms.get("validity", 0.0) for s in scores if "pose" in s.stage_ms])
+    out["latency_ms"]["pose+validity"] = {"p50": _pct(pv, 50), "p99": _pct(pv, 99)}
+    codes: dict[str, int] = {}
+    for s in scores:
+        codes[s.code] = codes.get(s.code, 0) + 1
+    out["result_codes"] = codes
+    return out
+
+
+def group(scores: list[FrameScore], key: str) -> dict[str, list[FrameScore]]:
+    out: dict[str, list[FrameScore]] = {}
+    for s in scores:
+        out.setdefault(getattr(s, key), []).append(s)
+    return out
+
+
+def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:
+    """The issue's targets: (what, met, measured)."""
+    res = []
+    for k, ss in group(scores, "klass").items():
+        if k == NO_CARRIER:
+            continue
+        s = summarise(ss)
+        v = s["within_tolerance_frames"]
+        res.append((f"within tolerance among valid, {k} >= 99.5 %", bool(v >= 0.995), f"{v:.2%}"))
+    allf = summarise(scores)
+    res.append(("availability >= 98 %", bool(allf["availability"] >= 0.98), f"{allf['availability']:.2%}"))
+    res.append(("false-valid <= 0.2 %", bool(allf["false_valid_rate"] <= 0.002), f"{allf['false_valid_rate']:.2%}"))
+    nc = allf["no_carrier_not_valid"]
+    res.append(("no-carrier frames never valid", bool(nc == 1.0) if not math.isnan(nc) else False,
+                "no such frames" if math.isnan(nc) else f"{nc:.2%} not valid"))
+    near = [s for s in scores if s.bucket == "0.8-1.5 m"]
+    if near:
+        sn = summarise(near)
+        for k, lim, unit in (("depth_mm", 2.0, "mm"), ("offset_mm", 4.0, "mm"), ("yaw_deg", 0.25, "deg")):
+            m = sn.get(f"mean_abs_{k}", math.nan)
+            res.append((f"mean |{k.split('_')[0]} error| at 0.8-1.5 m <= {lim:g} {unit}", bool(m <= lim), f"{m:.3g} {unit}"))
+    p99 = allf["latency_ms"]["pose+validity"]["p99"]
+    res.append(("pose + validity p99 <= 3 ms", bool(p99 <= 3.0), f"{p99:.2f} ms"))
+    return res

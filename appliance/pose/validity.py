@@ -1,0 +1,191 @@
+"""Validity: a pose is VALID only when every check passes.
+
+A wrong pose flagged valid drives forks into a pallet; a refused one costs a retry. So
+each piece of evidence the estimator gathered must independently agree:
+
+- the detector saw a carrier, confidently, as a sane quadrilateral;
+- the depth shows a face plane there (coverage, inliers, residual), with both side edges;
+- the face measures the catalogue's width and height in 3D and stands on the floor;
+- the independent estimates agree (plane + edges vs. landmark PnP vs. reference regions);
+- the uncertainty of every pose element fits inside its tolerance several times over;
+- no second carrier beside it is as plausible an answer to the request;
+- the pose lies inside the placement envelope around the expected pose (else OUT_OF_RANGE).
+
+When the depth shows no face at the landmarks at all the answer is NO_CARRIER;
+any other failed check gives LOW_CONFIDENCE. ``detail`` names every failed check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from appliance.domain import Landmarks, Pose, ResultCode
+from appliance.pose.estimator import PoseEstimate
+from appliance.pose.settings import ValiditySettings
+
+
+class EnvelopeLike(Protocol):
+    """How far the found pose may lie from the expected one (``appliance.config.EnvelopeSettings``)."""
+
+    depth_mm: float
+    offset_mm: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """Default placement envelope (the use case: +-20 cm, +-10 degrees)."""
+
+    depth_mm: float = 200.0
+    offset_mm: float = 200.0
+    yaw_deg: float = 10.0
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    code: ResultCode
+    confidence: float
+    detail: str
+    failed: tuple[str, ...] = ()
+
+
+def tolerance_of(est: PoseEstimate, depth_mm: float) -> tuple[float, float, float]:
+    dp, op, yd = est.face.tolerance
+    return abs(depth_mm) * dp / 100.0, abs(depth_mm) * op / 100.0, yd
+
+
+def within_envelope(found: Pose, expected: Pose, envelope: EnvelopeLike) -> bool:
+    d = found.minus(expected)
+    return abs(d.depth_mm) <= envelope.depth_mm and abs(d.offset_mm) <= envelope.offset_mm \
+        and abs(d.yaw_deg) <= envelope.yaw_deg
+
+
+def _confidence(sigma: Pose, tol: tuple[float, float, float], landmark_conf: float) -> float:
+    """Probability that every element is within tolerance under the Gaussian uncertainty, times the detector's."""
+    p = 1.0
+    for sd, t in zip((sigma.depth_mm, sigma.offset_mm, sigma.yaw_deg), tol):
+        p *= math.erf(t / (max(sd, 1e-9) * math.sqrt(2.0))) if math.isfinite(sd) else 0.0
+    return float(max(0.0, min(1.0, p * landmark_conf)))
+
+
+def _quad_problem(pts: np.ndarray, min_area: float) -> str | None:
+    tl, tr, br, bl = pts
+    if not (tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]):
+        return "landmarks are not in TL, TR, BR, BL order"
+    # Convex with consistent (clockwise in image coordinates) turning at every corner.
+    cross = []
+    for i in range(4):
+        a, b, c = pts[i], pts[(i + 1) % 4], pts[(i + 2) % 4]
+        cross.append((b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]))
+    if not all(x > 0 for x in cross):
+        return "landmark quadrilateral is not convex"
+    x, y = pts[:, 0], pts[:, 1]
+    area = 0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    if area < min_area:
+        return f"landmark quadrilateral is only {area:.0f} px^2"
+    return None
+
+
+def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySettings,
+          envelope: EnvelopeLike) -> Verdict:
+    conf = np.asarray(landmarks.confidence, dtype=float)
+    mean_conf = float(np.mean(conf)) if conf.size else 0.0
+    if not np.all(np.isfinite(conf)) or mean_conf < v.no_carrier_confidence:
+        return Verdict(ResultCode.NO_CARRIER, 0.0, f"detector saw no carrier (landmark confidence {mean_conf:.2f})",
+                       ("landmark_confidence",))
+    if est.pose is None:
+        no_face = est.failure.startswith(("no face plane", "too few depth", "landmarks lie outside"))
+        code = ResultCode.NO_CARRIER if no_face else ResultCode.LOW_CONFIDENCE
+        return Verdict(code, 0.0, est.failure or "no pose", ("pose",))
+
+    fm = est.face
+    pose, sigma = est.pose, est.sigma
+    failed: list[tuple[str, str]] = []
+
+    def fail(name: str, why: str) -> None:
+        failed.append((name, why))
+
+    if float(conf.min()) < v.min_landmark_confidence:
+        fail("landmark_confidence", f"landmark confidence {conf.min():.2f} < {v.min_landmark_confidence:g}")
+    q = _quad_problem(np.asarray(landmarks.points, dtype=float), v.min_quad_area_px)
+    if q:
+        fail("landmark_geometry", q)
+
+    # Depth evidence of a face plane.
+    plane = est.plane
+    if est.depth_coverage < v.min_depth_coverage:
+        fail("depth_coverage", f"depth on {est.depth_coverage:.0%} of the face < {v.min_depth_coverage:.0%}")
+    if plane.inlier_share < v.min_inlier_share:
+        fail("plane_inliers", f"plane inliers {plane.inlier_share:.0%} < {v.min_inlier_share:.0%}")
+    max_rms = max(v.max_plane_residual_mm, v.max_plane_residual_sigmas * est.plane_noise_mm)
+    if plane.rms_mm > max_rms:
+        fail("plane_residual", f"plane residual {plane.rms_mm:.1f} mm > {max_rms:.1f} mm")
+    edges = [e for e in (est.left, est.right) if e is not None and e.rows >= 3 and e.share >= v.min_edge_row_share]
+    if v.require_both_edges and len(edges) < 2:
+        fail("edges", f"{len(edges)} of 2 side edges found")
+    elif not edges:
+        fail("edges", "no side edge found")
+
+    # 3D size against the catalogue.
+    w_tol = max(v.face_width_tolerance_mm, fm.width_mm * v.face_width_tolerance_pct / 100.0)
+    h_tol = max(v.face_height_tolerance_mm, fm.height_mm * v.face_height_tolerance_pct / 100.0)
+    if not (abs(est.width_mm - fm.width_mm) <= w_tol):
+        fail("face_width", f"face width {est.width_mm:.0f} mm, catalogue {fm.width_mm:.0f} ± {w_tol:.0f} mm")
+    if not (abs(est.height_mm - fm.height_mm) <= h_tol):
+        fail("face_height", f"face height {est.height_mm:.0f} mm, catalogue {fm.height_mm:.0f} ± {h_tol:.0f} mm")
+    if not (abs(est.bottom_z_mm) <= h_tol):
+        fail("on_floor", f"face bottom {est.bottom_z_mm:.0f} mm above the floor (± {h_tol:.0f} mm)")
+
+    # Independent estimates must agree.
+    k = v.disagreement_sigmas
+    if est.pnp is not None:
+        d = est.pnp.pose.minus(pose)
+        ps = est.pnp.sigma
+        lim_x = max(v.max_disagreement_mm, k * math.hypot(ps.depth_mm, sigma.depth_mm))
+        lim_y = max(v.max_disagreement_mm, k * math.hypot(ps.offset_mm, sigma.offset_mm))
+        lim_a = max(v.max_disagreement_deg, k * math.hypot(ps.yaw_deg, sigma.yaw_deg))
+        if abs(d.depth_mm) > lim_x or abs(d.offset_mm) > lim_y or abs(d.yaw_deg) > lim_a:
+            fail("pnp_agreement", f"landmark PnP differs by {d.depth_mm:+.0f} mm, {d.offset_mm:+.0f} mm, "
+                                  f"{d.yaw_deg:+.1f} deg (limits {lim_x:.0f}, {lim_y:.0f}, {lim_a:.1f})")
+    if est.regions is not None:
+        d = est.regions.minus(pose)
+        if abs(d.depth_mm) > max(v.max_disagreement_mm, k * 3 * sigma.depth_mm) \
+                or abs(d.yaw_deg) > max(v.max_disagreement_deg, k * 3 * sigma.yaw_deg):
+            fail("regions_agreement", f"reference regions differ by {d.depth_mm:+.0f} mm, {d.yaw_deg:+.1f} deg")
+
+    # Honest uncertainty: every element well inside its tolerance.
+    tol = tolerance_of(est, pose.depth_mm)
+    u = v.uncertainty_sigmas
+    for name, sd, t, unit in (("depth", sigma.depth_mm, tol[0], "mm"), ("offset", sigma.offset_mm, tol[1], "mm"),
+                              ("yaw", sigma.yaw_deg, tol[2], "deg")):
+        if not (u * sd <= t):
+            fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {u:g} > tolerance {t:.2f} {unit}")
+
+    # A second carrier beside it that answers the request as well.
+    ex = np.array([expected.depth_mm, expected.offset_mm])
+    ours = float(np.hypot(pose.depth_mm - ex[0], pose.offset_mm - ex[1]))
+    for nb in est.neighbours:
+        theirs = float(np.hypot(*(nb.centre_xy - ex)))
+        if theirs < ours + v.min_separation_mm:
+            side = "left" if nb.side > 0 else "right"
+            fail("second_carrier", f"a carrier {nb.gap_mm:.0f} mm to the {side} is {theirs:.0f} mm from the expected "
+                                   f"position, the one found {ours:.0f} mm")
+
+    confidence = _confidence(sigma, tol, mean_conf)
+    names = {n for n, _ in failed}
+    no_face = (plane.inlier_share < 0.5 * v.min_inlier_share or not edges
+               or ("pnp_agreement" in names and "face_width" in names))
+    if failed:
+        code = ResultCode.NO_CARRIER if no_face else ResultCode.LOW_CONFIDENCE
+        return Verdict(code, confidence, "; ".join(why for _, why in failed), tuple(n for n, _ in failed))
+    if not within_envelope(pose, expected, envelope):
+        d = pose.minus(expected)
+        return Verdict(ResultCode.OUT_OF_RANGE, confidence,
+                       f"carrier found {d.depth_mm:+.0f} mm, {d.offset_mm:+.0f} mm, {d.yaw_deg:+.1f} deg from the "
+                       f"expected pose (envelope ±{envelope.depth_mm:g} mm, ±{envelope.offset_mm:g} mm, "
+                       f"±{envelope.yaw_deg:g} deg)", ("envelope",))
+    return Verdict(ResultCode.OK, confidence, "")
