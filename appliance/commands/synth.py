@@ -31,14 +31,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preview", action="store_true", help="also write OUT/preview.png (contact sheet)")
     if _recording_available():
         p.add_argument("--recording", type=int, default=0, metavar="N",
-                       help="also write N RealSense .db3 approach recordings (15 fps) with ground truth to OUT/recordings")
+                       help="also write N RealSense .db3 approach recordings (15 fps, 640x480) with per-frame "
+                            "ground truth (.gt.jsonl) to OUT/recordings")
+        p.add_argument("--recording-frames", type=int, default=60, metavar="K",
+                       help="frames per approach recording (default 60: 4 s at 15 fps)")
 
 
 def run(args: argparse.Namespace) -> int:
     from appliance.synth.generator import generate
 
-    if args.frames < 1:
-        raise ConfigError(f"--frames must be at least 1, got {args.frames}")
+    if args.frames < 1 or getattr(args, "recording", 0) < 0:
+        raise ConfigError(f"--frames must be at least 1 and --recording at least 0, got {args.frames}, "
+                          f"{getattr(args, 'recording', 0)}")
     if args.scene_size < 1:
         raise ConfigError(f"--scene-size must be at least 1, got {args.scene_size}")
     catalogue = load_catalogue(args.catalogue)
@@ -59,7 +63,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.frames} frames to {args.out / args.split} in {dt:.1f} s ({args.frames / dt:.1f} frames/s)")
     if getattr(args, "recording", 0):
         from appliance.synth.recordings import write_recordings
-        for path in write_recordings(args.out / "recordings", args.recording, args.seed, args.types, catalogue):
+        if args.recording_frames < 1:
+            raise ConfigError(f"--recording-frames must be at least 1, got {args.recording_frames}")
+        for path in write_recordings(args.out / "recordings", args.recording, args.seed, args.types, catalogue,
+                                     frames=args.recording_frames):
             print(f"wrote {path}")
     if args.preview:
         from appliance.commands.preview import write_contact_sheet

@@ -67,3 +67,18 @@ def test_approach_sequence_drives_towards_the_carrier(catalogue):
     assert 700 < true.t[2] < 1400
     first = [d for d in depths if d is not None][0]
     assert first > 2500 and all(a > b for a, b in zip([d for d in depths if d], [d for d in depths if d][1:]))
+
+
+def test_synth_writes_approach_recordings_with_ground_truth(tmp_path):
+    from appliance.recording import read_recording_ground_truth
+
+    out = tmp_path / "ds"
+    assert main(["synth", str(out), "--frames", "1", "--resolution", "640x480", "--types", "klt_6280",
+                 "--recording", "1", "--recording-frames", "3"]) == 0
+    db3 = out / "recordings" / "approach_000_klt_6280.db3"
+    assert db3.stat().st_size > 0
+    gt = read_recording_ground_truth(db3)
+    assert len(gt) == 3 and gt.fps == 15
+    last = gt.for_frame(2)
+    assert last.request.carrier_type == "klt_6280" and last.target is not None
+    assert 700 < last.true_pose().depth_mm < 1000
