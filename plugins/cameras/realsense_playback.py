@@ -26,6 +26,7 @@ from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_
                                  read_recording_ground_truth)
 from plugins.cameras._common import Pacer
 from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, is_aligned
+from plugins.cameras.realsense import FilterOptions, build_filter_chain
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,11 @@ class Options(BaseModel):
                                               "they can be read.")
     loop: bool = Field(True, description="Start again at the first frame when the recording ends.")
     ground_truth: bool = Field(True, description="Read <name>.gt.jsonl beside the recording when it exists.")
+    filters: FilterOptions = Field(
+        default_factory=lambda: FilterOptions(spatial={"enabled": False}, temporal={"enabled": False}),
+        description="Depth post-processing before alignment; none of it by default. Given, it is the live "
+                    "camera's `filters` with the live camera's defaults: copy that section to replay a raw "
+                    "`record` file as the service sees the camera.")
     mounting_from_ground_truth: bool = Field(
         True, description="Set each frame's vehicle_from_camera from the ground truth (else the configured "
                           "camera mounting applies).")
@@ -56,6 +62,7 @@ class RealSensePlaybackCamera(CameraSource):
         self._pipe: Any = None
         self._config: Any = None
         self._align: Any = None
+        self._filters: list[tuple[str, Any]] = []
         self._pacer = Pacer()
         self._pending: RGBDFrame | None = None
         self._pending_interval_s = 0.0
@@ -87,6 +94,7 @@ class RealSensePlaybackCamera(CameraSource):
             except ApplianceError as exc:
                 raise InitialisationError(f"camera {self.key}: {exc}") from exc
         self._rs = import_rs()
+        self._filters = build_filter_chain(self._rs, self.options.filters)
         with self._lock:
             try:
                 self._start_pipeline()
@@ -196,7 +204,7 @@ class RealSensePlaybackCamera(CameraSource):
             self._last_ts_ms = None
 
     def _convert(self, fs: Any) -> RGBDFrame:
-        frame = frameset_to_rgbd(self._rs, fs, self._align)
+        frame = frameset_to_rgbd(self._rs, fs, self._align, self._filters)
         ts_ms = fs.get_timestamp()
         if self._last_ts_ms is None or ts_ms <= self._last_ts_ms:
             self._pending_interval_s = self._period_s  # first frame, or a loop started again

@@ -216,3 +216,76 @@ async def test_synthetic_follows_an_approach_and_moves_to_the_next_type():
         depths = [g.true_pose().depth_mm for g in gts[:3]]
         assert depths[0] > depths[1] > depths[2]  # driving towards the carrier
         assert cam.approaches == 2
+
+
+def _write_unaligned_recording(path, n=4):
+    """What a live D455 records: depth on its own grid (smaller, other intrinsics, 95 mm off colour)."""
+    import pyrealsense2 as rs
+
+    def stream(sensor, kind, fmt, bpp, uid, w, h, f):
+        i = rs.intrinsics()
+        i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = w, h, f, f, w / 2, h / 2
+        i.model, i.coeffs = rs.distortion.none, [0.0] * 5
+        vs = rs.video_stream()
+        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = kind, 0, uid, w, h, 15, bpp, fmt
+        vs.intrinsics = i
+        return sensor.add_video_stream(vs).as_video_stream_profile()
+
+    dev = rs.software_device()
+    ds, cs = dev.add_sensor("Depth"), dev.add_sensor("Color")
+    ds.add_read_only_option(rs.option.depth_units, 0.001)
+    dp = stream(ds, rs.stream.depth, rs.format.z16, 2, 0, 80, 60, 50.0)
+    cp = stream(cs, rs.stream.color, rs.format.bgr8, 3, 1, 160, 120, 110.0)
+    ex = rs.extrinsics()
+    ex.rotation, ex.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [-0.095, 0.0, 0.0]
+    dp.register_extrinsics_to(cp, ex)
+    rec = rs.recorder(str(path), dev)
+    for s, p in ((ds, dp), (cs, cp)):
+        s.open(p)
+        s.start(lambda f: None)
+    for k in range(n):
+        for s, p, img, bpp in ((ds, dp, np.full((60, 80), 2000, np.uint16), 2),
+                               (cs, cp, np.full((120, 160, 3), (10, 20, 30), np.uint8), 3)):
+            f = rs.software_video_frame()
+            f.pixels, f.bpp, f.stride = img, bpp, img.shape[1] * bpp
+            f.timestamp, f.domain, f.frame_number, f.profile = k * 1000 / 15, rs.timestamp_domain.hardware_clock, k, p
+            s.on_video_frame(f)
+    for s in (ds, cs):
+        s.stop()
+        s.close()
+    rec.pause()
+    del rec, ds, cs, dp, cp, dev
+
+
+async def test_playback_aligns_an_unaligned_recording(tmp_path):
+    path = tmp_path / "live.db3"
+    _write_unaligned_recording(path)
+    cls = registry.load("cameras", "realsense-playback")
+    async with cls(cls.Options(path=path, real_time=False, loop=False)) as cam:
+        f = await cam.frame_after(0.0, 5.0)
+        assert not cam.aligned_in_file
+        assert f.depth.shape == (120, 160) and f.intrinsics.fx == 110.0  # the colour camera's grid
+        assert np.array_equal(f.color[0, 0], [30, 20, 10])  # bgr8 in the file, RGB out
+        valid = f.depth[f.depth > 0]
+        assert valid.size > 0.5 * f.depth.size and np.all(np.abs(valid.astype(int) - 2000) <= 1)
+        assert cam.ground_truth_for(f.frame_number) is None  # no sidecar
+        assert f.vehicle_from_camera is None  # the configured mounting applies
+
+
+async def test_generator_approach_recorded_and_replayed(tmp_path):
+    from appliance.synth.generator import approach_sequence
+
+    path = tmp_path / "synth.db3"
+    samples = list(approach_sequence(np.random.default_rng(3), "euro_pallet", 3, resolution=(96, 72)))
+    assert write_approach_recording(path, samples) == 3
+    cls = registry.load("cameras", "realsense-playback")
+    async with cls(cls.Options(path=path, real_time=False)) as cam:
+        for k, s in enumerate(samples):
+            f = await cam.frame_after(0.0, 5.0)
+            assert np.array_equal(f.color, s.frame.color) and np.array_equal(f.depth, s.frame.depth)
+            gt = cam.ground_truth_for(f.frame_number)
+            assert np.allclose(gt.landmarks_px, s.landmarks_px)
+            assert gt.request == s.request
+            want = s.carriers[s.request.target]
+            assert gt.target.carrier_type == want.carrier_type.name
+            assert np.allclose(gt.target.model_to_camera.t, want.model_to_camera.t)
