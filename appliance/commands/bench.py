@@ -1,0 +1,278 @@
+"""``carrier-appliance bench``: request-to-result latency of the whole appliance, and continuous-mode stability.
+
+The real service runs in-process (appliance/loopback.py): the configured
+landmark model (default: the shipped one), Modbus TCP with the PLC on a
+loopback port, and the ``realsense-playback`` camera playing a recording
+through librealsense (by default a synthetic approach recorded once into the
+cache folder). The PLC's end writes requests and sees the answers; the bench
+times, per single-shot request, on one monotonic clock:
+
+  t0 PLC writes the request -> appliance sees it (arrived) -> frame captured
+  after it (frame) -> result written -> PLC sees DONE (done)
+
+and reports ``request -> result = (done - t0) - (frame - arrived)``: everything
+but the wait for the next camera frame, which depends only on the frame rate.
+
+``--continuous`` holds one continuous request instead and prints results per
+second, latency percentiles and the process's resident memory per interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import os
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from appliance.config import AppConfig, CameraSettings, load_config
+from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
+from appliance.errors import ConfigError
+from appliance.plc.link import ControlBits, RequestBlock, StatusBits
+
+TARGET_P50_MS = 15.0
+TARGET_P99_MS = 30.0
+BENCH_FPS = 30
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="configuration (default: built-in defaults); camera and PLC are replaced as described")
+    p.add_argument("--recording", type=Path, default=None, metavar="FILE.db3",
+                   help="recording to play (default: a synthetic approach recorded once into the cache folder)")
+    p.add_argument("--carrier-type", default="euro_pallet", help="carrier type of the default recording")
+    p.add_argument("--requests", type=int, default=300, help="single-shot requests (default 300)")
+    p.add_argument("--continuous", action="store_true", help="hold one continuous request instead")
+    p.add_argument("--duration-s", type=float, default=60.0, help="continuous: how long (default 60 s)")
+    p.add_argument("--report-every-s", type=float, default=None,
+                   help="continuous: print a line this often (default: a tenth of the duration)")
+    p.add_argument("--poll-ms", type=float, default=None,
+                   help="Modbus client role: request poll period (default: the configuration's)")
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "carrier-appliance" / "bench"
+
+
+def default_recording(carrier_type: str, frames: int = 90) -> Path:
+    """A synthetic approach creeping from 2100 to 1900 mm at 30 fps, recorded once (about 10 s of rendering)."""
+    from appliance.recording import write_approach_recording
+    from appliance.synth.generator import approach_sequence
+
+    path = _cache_dir() / f"approach-{carrier_type}-{frames}f-v1.db3"
+    if path.exists() and path.with_name(path.stem + ".gt.jsonl").exists():
+        return path
+    print(f"recording a synthetic approach to {path} (once) ...", flush=True)
+    samples = approach_sequence(np.random.default_rng(7), carrier_type, frames, float(BENCH_FPS),
+                                start_depth_mm=2100.0, end_depth_mm=1900.0)
+    write_approach_recording(path, samples, fps=BENCH_FPS)
+    return path
+
+
+def _bench_config(args: argparse.Namespace) -> AppConfig:
+    config = load_config(args.config)
+    recording = args.recording or default_recording(args.carrier_type)
+    if not recording.exists():
+        raise ConfigError(f"{recording}: recording not found")
+    camera = CameraSettings.model_validate({"plugin": "realsense-playback",
+                                            "options": {"path": recording, "loop": True, "real_time": True},
+                                            "mounting": config.camera.mounting.model_dump()})
+    config = config.model_copy(update={"camera": camera})
+    if args.poll_ms is not None:
+        opts = config.plc.options.model_copy(update={"poll_period_ms": args.poll_ms})
+        config = config.model_copy(update={"plc": config.plc.model_copy(update={"options": opts})})
+    return config
+
+
+@dataclass
+class Observed:
+    arrived: dict[int, float] = field(default_factory=dict)
+    frame_ts: dict[int, float] = field(default_factory=dict)
+    first: dict[int, DetectionResult] = field(default_factory=dict)
+    stream: list[tuple[float, float, int]] = field(default_factory=list)  # (t, processing_ms, code)
+
+    def __call__(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None,
+                 arrived: float) -> None:
+        rid = request.request_id
+        if rid not in self.first:
+            self.first[rid] = result
+            self.arrived[rid] = arrived
+            if frame is not None:
+                self.frame_ts[rid] = frame.timestamp_s
+        self.stream.append((time.monotonic(), result.processing_ms, int(result.code)))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _pct(values: list[float]) -> str:
+    if not values:
+        return "   -      -      -      -"
+    a = np.asarray(values)
+    return " ".join(f"{v:6.1f}" for v in (*np.percentile(a, (50, 90, 99)), a.max()))
+
+
+def _expected(service, camera) -> tuple[int, Pose]:
+    frame = service.hub.latest
+    gt = camera.ground_truth_for(frame.frame_number) if frame is not None and hasattr(camera, "ground_truth_for") \
+        else None
+    if gt is not None and gt.request is not None:
+        carrier = service.catalogue.by_name(gt.request.carrier_type)
+        if carrier is not None:
+            return carrier.code, gt.request.expected
+    return next(iter(service.catalogue)).code, Pose(2000.0, 0.0, 0.0)
+
+
+async def _wait(side, predicate, timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        block = await side.next_response(0.05)
+        if predicate(block):
+            return block, time.monotonic()
+        if time.monotonic() > deadline:
+            return None, time.monotonic()
+
+
+async def _single(args, service, side, obs: Observed) -> int:
+    rows = []
+    heartbeat = 0
+    for i in range(args.requests):
+        rid = i % 65535 + 1
+        code, expected = _expected(service, service.camera)
+        heartbeat = (heartbeat + 1) & 0xFFFF
+        block = RequestBlock(ControlBits.REQUEST, rid, code, expected.depth_mm, expected.offset_mm,
+                             expected.yaw_deg, heartbeat)
+        t0 = time.monotonic()
+        await side.write_request(block)
+        answer, t_done = await _wait(side, lambda b: b.status & StatusBits.DONE and b.response_id == rid, 5.0)
+        await side.write_request(RequestBlock(0, rid, code, expected.depth_mm, expected.offset_mm,
+                                              expected.yaw_deg, heartbeat))
+        await _wait(side, lambda b: not b.status & StatusBits.DONE, 5.0)
+        if answer is None or rid not in obs.frame_ts:
+            rows.append(None)
+            continue
+        arrived, frame_ts = obs.arrived[rid], obs.frame_ts[rid]
+        rows.append({"total": (t_done - t0) * 1000, "poll": (arrived - t0) * 1000,
+                     "frame_wait": (frame_ts - arrived) * 1000, "capture_to_seen": (t_done - frame_ts) * 1000,
+                     "code": answer.result_code, "stages": obs.first[rid].stage_ms})
+        await asyncio.sleep(random.uniform(0.0, 1.0 / BENCH_FPS))  # decorrelate from the frame phase
+    ok = [r for r in rows if r is not None]
+    if not ok:
+        print("no request was answered with a frame")
+        return 1
+    r2r = [r["total"] - r["frame_wait"] for r in ok]
+    print(f"\nsingle-shot: {len(ok)} of {len(rows)} requests answered from a frame")
+    print(f"{'':34}{'p50':>6} {'p90':>6} {'p99':>6} {'max':>6}  (ms)")
+    print(f"  {'request -> result (target)':32}{_pct(r2r)}   = PLC sees DONE - t0 - frame wait")
+    print(f"  {'PLC writes -> appliance sees':32}{_pct([r['poll'] for r in ok])}")
+    print(f"  {'frame wait (not counted)':32}{_pct([r['frame_wait'] for r in ok])}")
+    print(f"  {'frame captured -> PLC sees DONE':32}{_pct([r['capture_to_seen'] for r in ok])}")
+    print(f"  {'PLC writes -> PLC sees DONE':32}{_pct([r['total'] for r in ok])}   (all included)")
+    for stage in ("landmarks", "pose", "validity", "total"):
+        vals = [r["stages"][stage] for r in ok if stage in r["stages"]]
+        if vals:
+            print(f"  {'pipeline ' + stage:32}{_pct(vals)}")
+    codes: dict[str, int] = {}
+    for r in ok:
+        name = ResultCode(r["code"]).name
+        codes[name] = codes.get(name, 0) + 1
+    print("  result codes: " + ", ".join(f"{n} {c}" for c, n in sorted(codes.items())))
+    p50, p99 = np.percentile(r2r, (50, 99))
+    print(f"target p50 <= {TARGET_P50_MS:g} ms: {p50:.1f} ms ({'met' if p50 <= TARGET_P50_MS else 'NOT met'}); "
+          f"p99 <= {TARGET_P99_MS:g} ms: {p99:.1f} ms ({'met' if p99 <= TARGET_P99_MS else 'NOT met'})")
+    return 0
+
+
+async def _continuous(args, service, side, obs: Observed) -> int:
+    every = args.report_every_s or max(args.duration_s / 10.0, 1.0)
+    code, expected = _expected(service, service.camera)
+    rid = 1
+    hb = 0
+
+    def block(control: int) -> RequestBlock:
+        return RequestBlock(control, rid, code, expected.depth_mm, expected.offset_mm, expected.yaw_deg, hb)
+
+    await side.write_request(block(ControlBits.REQUEST | ControlBits.CONTINUOUS))
+    first, _ = await _wait(side, lambda b: b.status & StatusBits.DONE and b.response_id == rid, 5.0)
+    if first is None:
+        print("the continuous request was not answered")
+        return 1
+    obs.stream.clear()
+    print(f"\ncontinuous: one request held {args.duration_s:g} s, camera {BENCH_FPS} fps; a line every {every:g} s")
+    print(f"{'t_s':>7} {'results/s':>9} {'frames/s':>8} {'p50_ms':>7} {'p99_ms':>7} {'max_ms':>7} {'rss_MB':>7}  codes")
+    t_start = time.monotonic()
+    frames0 = service.hub.frames
+    windows = []
+    next_report = t_start + every
+    seen = 0
+    frames_prev, t_prev = frames0, t_start
+    while True:
+        now = time.monotonic()
+        if now >= t_start + args.duration_s:
+            break
+        hb = (hb + 1) & 0xFFFF
+        await side.write_request(block(ControlBits.REQUEST | ControlBits.CONTINUOUS))  # the PLC heartbeat
+        await asyncio.sleep(min(0.25, max(0.0, next_report - time.monotonic())))
+        if time.monotonic() >= next_report:
+            t = time.monotonic()
+            chunk = obs.stream[seen:]
+            seen += len(chunk)
+            proc = [p for _, p, _ in chunk if p > 0]
+            codes: dict[str, int] = {}
+            for _, _, c in chunk:
+                codes[ResultCode(c).name] = codes.get(ResultCode(c).name, 0) + 1
+            rate = len(chunk) / (t - t_prev)
+            fps = (service.hub.frames - frames_prev) / (t - t_prev)
+            rss = _rss_mb()
+            p = np.percentile(proc, (50, 99)) if proc else (math.nan, math.nan)
+            windows.append((rate, fps, p[0], p[1], rss))
+            print(f"{t - t_start:7.0f} {rate:9.1f} {fps:8.1f} {p[0]:7.1f} {p[1]:7.1f} "
+                  f"{max(proc) if proc else math.nan:7.1f} {rss:7.1f}  "
+                  + ", ".join(f"{n} {c}" for c, n in sorted(codes.items())), flush=True)
+            frames_prev, t_prev = service.hub.frames, t
+            next_report += every
+    await side.write_request(block(0))
+    await _wait(side, lambda b: not b.status & StatusBits.DONE, 5.0)
+    if windows:
+        rates = [w[0] for w in windows]
+        p50s = [w[2] for w in windows if math.isfinite(w[2])]
+        rss = [w[4] for w in windows]
+        print(f"results/s min {min(rates):.1f}, mean {np.mean(rates):.1f} (camera {BENCH_FPS} fps); "
+              f"p50 first {p50s[0]:.1f} ms -> last {p50s[-1]:.1f} ms; "
+              f"RSS first {rss[0]:.1f} MB -> last {rss[-1]:.1f} MB ({rss[-1] - rss[0]:+.1f} MB)"
+              if p50s else "no latencies recorded")
+    return 0
+
+
+async def _bench(args: argparse.Namespace) -> int:
+    from appliance.loopback import loopback_appliance
+
+    config = _bench_config(args)
+    obs = Observed()
+    async with loopback_appliance(config, observer=obs) as (service, side):
+        opts = service.link.options  # moved to the loopback port
+        info = getattr(service.pipeline.detector, "info", None)
+        print(f"carrier-appliance bench: model {config.detector.model_path}"
+              f"{f' ({info.sha256[:12]})' if info is not None and getattr(info, 'sha256', None) else ''}\n"
+              f"  camera realsense-playback {config.camera.options.path.name} ({BENCH_FPS} fps, looping), "
+              f"PLC {config.plc.plugin} {getattr(opts, 'role', '')} on 127.0.0.1:{getattr(opts, 'port', '?')}"
+              f"{f', poll {opts.poll_period_ms:g} ms' if getattr(opts, 'role', '') == 'client' else ''}\n"
+              f"  machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
+        if args.continuous:
+            return await _continuous(args, service, side, obs)
+        return await _single(args, service, side, obs)
+
+
+def run(args: argparse.Namespace) -> int:
+    from appliance.commands.run import configure_logging
+
+    configure_logging("error", getattr(args, "verbose", 0))
+    return asyncio.run(_bench(args))
