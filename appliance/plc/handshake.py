@@ -99,6 +99,10 @@ class HandshakeSettings(_Frozen):
                     "unchanged this long, ms.")
     heartbeat_ms: float = Field(
         100.0, ge=10, le=10_000, description="Period at which the appliance adds 1 to its heartbeat, ms.")
+    continuous_min_period_ms: float = Field(
+        10.0, ge=0, le=10_000,
+        description="Continuous mode: a detection starts at least this long after the previous one started, "
+                    "so a pipeline that answers at once (e.g. with an error) cannot flood the PLC, ms.")
     working_range: WorkingRange = Field(
         default_factory=WorkingRange, description="Expected poses that are served; others get BAD_REQUEST.")
 
@@ -109,7 +113,7 @@ class Job:
 
     token: int  # unique per detection; results are matched by it, never by request_id
     request: DetectionRequest
-    arrived_s: float  # use a frame captured after this monotonic time
+    arrived_s: float  # start at this monotonic time (continuous: may lie ahead) with a frame captured after it
     deadline_s: float
 
 
@@ -135,6 +139,7 @@ class _Active:
     stopped: bool = False  # answered for good (bad request, fault): no further updates
     job: Job | None = None
     held: tuple[Job, DetectionResult] | None = None  # result that came while the link was down
+    last_start_s: float = -math.inf
 
     @property
     def request_id(self) -> int:
@@ -157,6 +162,7 @@ class Handshake:
         self._timeout_s = self.settings.request_timeout_ms / 1000.0
         self._watchdog_s = self.settings.watchdog_ms / 1000.0
         self._hb_period_s = self.settings.heartbeat_ms / 1000.0
+        self._min_period_s = self.settings.continuous_min_period_ms / 1000.0
         self._tokens = itertools.count(1)
         # What the response block holds.
         self._health: ResultCode | None = None  # None: can serve
@@ -165,6 +171,8 @@ class Handshake:
         self._result_code = int(ResultCode.OK)
         self._values = (NAN, NAN, NAN, NAN)
         self._result_seq = 0
+        self._written_seq = 0  # result_seq of the last block the caller confirmed written
+        self._answer_deadline_s = math.inf  # when the last answer had to be written by
         self._processing = 0
         self._frame_age = 0
         self._heartbeat = 0
@@ -254,7 +262,7 @@ class Handshake:
             if not a.continuous:
                 a.held = (job, result)
             return out
-        self._answer(a, result, now)
+        self._answer(a, result, now, job.deadline_s)
         self._next_iteration(now, out)
         return self._emit(out)
 
@@ -324,16 +332,26 @@ class Handshake:
                 a.job = None
             return out
         self._plc_hb_changed_s = now  # the heartbeat was invisible meanwhile
+        if (a is not None and not a.continuous and self._done and self._result_seq != self._written_seq
+                and a.held is None and now > self._answer_deadline_s):
+            # The answer was made but its write failed, and now it is too late for it.
+            self._result_seq = (self._result_seq - 1) & UINT16
+            self._answer(a, DetectionResult(ResultCode.TIMEOUT, detail="PLC link was down until after the timeout"),
+                         now)
         if a is not None and a.held is not None:
             job, result = a.held
             a.held = None
             if now > job.deadline_s:
                 result = DetectionResult(ResultCode.TIMEOUT, detail="PLC link was down until after the timeout")
-            self._answer(a, result, now)
+            self._answer(a, result, now, job.deadline_s)
         if a is not None:
             self._next_iteration(now, out)
         self._dirty = True
         return self._emit(out)
+
+    def on_written(self, block: ResponseBlock) -> None:
+        """The caller wrote ``block`` to the PLC (confirms which answers arrived)."""
+        self._written_seq = block.result_seq
 
     def shutdown(self, now: float) -> ResponseBlock:
         """The block to leave in the PLC when the service stops: READY clear, nothing pending."""
@@ -383,10 +401,12 @@ class Handshake:
             self._launch(a, now, out)
 
     def _launch(self, a: _Active, now: float, out: Actions) -> None:
-        a.job = Job(next(self._tokens), a.request, now, now + self._timeout_s)
+        start = max(now, a.last_start_s + self._min_period_s)
+        a.last_start_s = start
+        a.job = Job(next(self._tokens), a.request, start, start + self._timeout_s)
         out.start = a.job
 
-    def _answer(self, a: _Active, result: DetectionResult, now: float) -> None:
+    def _answer(self, a: _Active, result: DetectionResult, now: float, deadline_s: float = math.inf) -> None:
         code = ResultCode(result.code)
         pose, confidence = result.pose, float(result.confidence)
         valid = code is ResultCode.OK and pose is not None and pose.is_finite() and math.isfinite(confidence)
@@ -401,6 +421,7 @@ class Handshake:
                         if valid and pose
                         else (NAN, NAN, NAN, NAN))
         self._result_seq = (self._result_seq + 1) & UINT16
+        self._answer_deadline_s = deadline_s
         self._processing = _u16(result.processing_ms * 10.0)
         self._frame_age = _u16(result.frame_age_ms)
         self._dirty = True

@@ -300,3 +300,31 @@ def test_settings_are_strict_and_documented():
     assert (s.request_timeout_ms, s.watchdog_ms, s.heartbeat_ms) == (500, 2000, 100)
     with pytest.raises(pydantic.ValidationError):
         s.model_copy(update={}).__class__.model_validate({"watchdog_ms": -1})
+
+
+def test_answer_whose_write_failed_becomes_timeout_when_the_link_returns_too_late():
+    hs = new_hs()
+    job = hs.on_request(request(1), 0.0).start
+    written = hs.on_result(job.token, ok(), 0.1).write  # the exchange's write of this fails
+    assert written.result_seq == 1
+    hs.set_link(False, 0.11)
+    a = hs.set_link(True, 0.9)
+    assert a.write.result_code == ResultCode.TIMEOUT and a.write.result_seq == 1  # replaces, not adds
+
+
+def test_answer_whose_write_failed_is_rewritten_when_the_link_returns_in_time():
+    hs = new_hs()
+    job = hs.on_request(request(1), 0.0).start
+    hs.on_result(job.token, ok(), 0.1)
+    hs.set_link(False, 0.11)
+    a = hs.set_link(True, 0.3)
+    assert a.write.result_code == ResultCode.OK and a.write.result_seq == 1
+
+
+def test_a_written_answer_stays_after_a_late_reconnect():
+    hs = new_hs()
+    job = hs.on_request(request(1), 0.0).start
+    hs.on_written(hs.on_result(job.token, ok(), 0.1).write)
+    hs.set_link(False, 0.2)
+    a = hs.set_link(True, 5.0)
+    assert a.write.result_code == ResultCode.OK and a.write.result_seq == 1

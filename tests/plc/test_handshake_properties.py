@@ -91,6 +91,8 @@ class Model:
             self.cancelled.append(job)
         if actions.write is not None:
             self.check_write(actions.write)
+            if self.link_up:
+                self.hs.on_written(actions.write)
         if actions.start is not None:
             assert not self.jobs, "a second detection started while one runs"
             job = actions.start
