@@ -25,7 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from appliance.dataset import DatasetWriter
-    from appliance.synth.generator import frame_rng, render_sample
+    from appliance.synth.generator import PNG_PARAMS, frame_rng, render_sample
     from appliance.synth.sampling import sample_scene
 
     if args.frames < 1:
@@ -36,13 +36,15 @@ def run(args: argparse.Namespace) -> int:
           f"{'' if args.no_write else ', PNG writing included'}:")
     with tempfile.TemporaryDirectory(prefix="bench-synth-") as tmp:
         with DatasetWriter(Path(tmp), catalogue) as writer:
+            writer.png_params = list(PNG_PARAMS)  # as synth writes them
             for w, h in SIZES:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 for i in range(args.frames):
                     spec = sample_scene(frame_rng(args.seed, "bench", i), catalogue, resolution=(w, h))
                     s = render_sample(spec, catalogue)
                     if not args.no_write:
                         writer.add(f"{w}x{h}", 0, i, s.frame, s.vehicle_from_camera, list(s.carriers), s.request)
-                dt = time.perf_counter() - t0
-                print(f"  {w}x{h}: {args.frames / dt:6.1f} frames/s  ({1000 * dt / args.frames:.1f} ms/frame)")
+                dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+                print(f"  {w}x{h}: {args.frames / dt:6.1f} frames/s  ({1000 * dt / args.frames:.1f} ms/frame wall, "
+                      f"{1000 * cpu / args.frames:.1f} ms/frame CPU of this process)")
     return 0

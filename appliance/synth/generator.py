@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 
 from appliance.catalogue import CarrierType, Catalogue, load_catalogue
@@ -27,6 +28,11 @@ from appliance.synth.sampling import sample_scene
 from appliance.synth.scene import SceneOptions, SceneSpec
 
 log = logging.getLogger(__name__)
+
+# Huffman-only deflate after the SUB filter: half the CPU time of zlib level 1 with the
+# default adaptive filters on these noisy images, and slightly smaller files (measured).
+PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+              cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 
 
 class CarrierTruth(NamedTuple):
@@ -170,6 +176,7 @@ def generate(
     for t in types or []:
         catalogue.get(t)
     with DatasetWriter(out_dir, catalogue) as writer:
+        writer.png_params = list(PNG_PARAMS)
         for i in range(frames):
             scene_id, im_id = divmod(i, scene_size)
             spec = sample_scene(frame_rng(seed, split, i), catalogue, options, resolution, types)

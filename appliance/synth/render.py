@@ -109,60 +109,46 @@ class _Raster:
         d -= np.float32(k)
         return d
 
-    def bbox(self, corners: np.ndarray) -> tuple[int, int, int, int] | None:
-        if np.all(corners[:, 2] < NEAR_MM):
-            return None
-        if np.any(corners[:, 2] < NEAR_MM):
-            return 0, self.h, 0, self.w
-        uv = self.intr.project(corners)
-        u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
-        u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
-        u0, u1, v0, v1 = max(u0, 0), min(u1, self.w), max(v0, 0), min(v1, self.h)
-        if u0 >= u1 or v0 >= v1:
-            return None
-        return int(v0), int(v1), int(u0), int(u1)
+    def face(self, bb: tuple[int, int, int, int], n: list[float], c: float, e1: list[float], k1: float,
+             e2: list[float], k2: float, s_lo: float, s_hi: float, t_lo: float, t_hi: float, fid: int, swap: bool,
+             mesh: tuple[float, float] | None, cover: np.ndarray | None) -> None:
+        """Cast one rectangle into the z-buffer over its pixel box ``bb``.
 
-    def face(self, p0: np.ndarray, e1: np.ndarray, e2: np.ndarray, l1: float, l2: float, n: np.ndarray,
-             fid: int, off1: float, off2: float, swap: bool, mesh: tuple[float, float] | None,
-             cover: np.ndarray | None) -> tuple[int, int, int, int] | None:
-        """Cast the rectangle p0 + s e1 + t e2 (0 <= s <= l1, 0 <= t <= l2) into the z-buffer."""
-        corners = np.stack([p0, p0 + l1 * e1, p0 + l2 * e2, p0 + l1 * e1 + l2 * e2])
-        bb = self.bbox(corners)
-        if bb is None:
-            return None
+        The plane is n.X = c (camera frame); s = e1.X - k1 and t = e2.X - k2 are its face
+        coordinates, inside for s_lo <= s <= s_hi and t_lo <= t <= t_hi.
+        """
         v0, v1, u0, u1 = bb
         xs, ys = self.xs[u0:u1], self.ys[v0:v1]
+        f32 = np.float32
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            z = (np.float32(n[1]) * ys + np.float32(n[2]))[:, None] + np.float32(n[0]) * xs[None, :]
-            np.divide(np.float32(n @ p0), z, out=z)
-            # face coordinates in the object frame (offsets included): s in [off1, off1 + l1]
-            s = (np.float32(e1[1]) * ys + np.float32(e1[2]))[:, None] + np.float32(e1[0]) * xs[None, :]
+            z = (f32(n[1]) * ys + f32(n[2]))[:, None] + f32(n[0]) * xs[None, :]
+            np.divide(f32(c), z, out=z)
+            s = (f32(e1[1]) * ys + f32(e1[2]))[:, None] + f32(e1[0]) * xs[None, :]
             s *= z
-            s -= np.float32(e1 @ p0 - off1)
-            t = (np.float32(e2[1]) * ys + np.float32(e2[2]))[:, None] + np.float32(e2[0]) * xs[None, :]
+            s -= f32(k1)
+            t = (f32(e2[1]) * ys + f32(e2[2]))[:, None] + f32(e2[0]) * xs[None, :]
             t *= z
-            t -= np.float32(e2 @ p0 - off2)
+            t -= f32(k2)
             inside = z > NEAR_MM
-            inside &= s >= np.float32(off1)
-            inside &= s <= np.float32(off1 + l1)
-            inside &= t >= np.float32(off2)
-            inside &= t <= np.float32(off2 + l2)
+            inside &= s >= f32(s_lo)
+            inside &= s <= f32(s_hi)
+            inside &= t >= f32(t_lo)
+            inside &= t <= f32(t_hi)
             if mesh is not None:
-                pitch, wire = np.float32(mesh[0]), mesh[1]
-                wz = np.maximum(np.float32(wire), z * self.px_mm * np.float32(1.1))  # keep wires >= ~1 px
-                inside &= (np.mod(s - np.float32(off1), pitch) < wz) | (np.mod(t - np.float32(off2), pitch) < wz)
+                pitch = f32(mesh[0])
+                wz = np.maximum(f32(mesh[1]), z * (self.px_mm * f32(1.1)))  # keep wires >= ~1 px
+                inside &= (np.mod(s - f32(s_lo), pitch) < wz) | (np.mod(t - f32(t_lo), pitch) < wz)
             if cover is not None:
                 cover[v0:v1, u0:u1] |= inside
             zb = self.z[v0:v1, u0:u1]
             inside &= z < zb
         if not inside.any():
-            return bb
+            return
         np.copyto(zb, z, where=inside)
         np.copyto(self.fid[v0:v1, u0:u1], np.int32(fid), where=inside)
         a, b = (t, s) if not swap else (s, t)
         np.copyto(self.ga[v0:v1, u0:u1], a, where=inside)
         np.copyto(self.gb[v0:v1, u0:u1], b, where=inside)
-        return bb
 
 
 # LUT columns per face
@@ -172,57 +158,91 @@ _R, _G, _B, _SHADE, _GRAIN, _FINE, _DIRT, _DR, _DG, _DB, _STEREO, _NCOL = range(
 def _object_faces(raster: _Raster, obj: SceneObject, cam_from_world: RigidTransform, light: np.ndarray,
                   ambient: float, diffuse: float, lut: list[np.ndarray], obj_of_face: list[int], oi: int,
                   cover: np.ndarray | None) -> tuple[int, int, int, int] | None:
+    """Cast the camera-facing faces of an object's boxes; returns the pixel box of all of them."""
     world_from_obj = carrier_to_vehicle(obj.placement)
     T = cam_from_world.compose(world_from_obj)
-    cam_in_obj = T.inverse().t
-    mins_all = np.min([b.min_mm for b in obj.boxes], axis=0)
-    maxs_all = np.max([b.max_mm for b in obj.boxes], axis=0)
-    bb_all = None
-    ox, oy = obj.tex_offset
-    for box in obj.boxes:
-        lo, hi = np.asarray(box.min_mm, float), np.asarray(box.max_mm, float)
-        ext = hi - lo
-        app = obj.appearances[box.appearance]
-        if box.mesh is not None:
-            a = int(np.argmin(ext))
+    cam = T.inverse().t.tolist()
+    lo_a = np.array([b.min_mm for b in obj.boxes], float)
+    hi_a = np.array([b.max_mm for b in obj.boxes], float)
+    mins_all, maxs_all = lo_a.min(axis=0).tolist(), hi_a.max(axis=0).tolist()
+    faces: list[tuple[int, int, float, float]] = []  # box, normal axis, plane coordinate, sign
+    for k, (box, lo, hi) in enumerate(zip(obj.boxes, lo_a.tolist(), hi_a.tolist())):
+        if box.mesh is not None:  # one see-through plane in the middle of the thin axis
+            a = int(np.argmin(np.subtract(hi, lo)))
             mid = (lo[a] + hi[a]) / 2
-            planes = [(a, mid, 1.0 if cam_in_obj[a] > mid else -1.0)]
-        else:
-            planes = []
-            for a in range(3):
-                if cam_in_obj[a] < lo[a]:
-                    planes.append((a, lo[a], -1.0))
-                elif cam_in_obj[a] > hi[a]:
-                    planes.append((a, hi[a], 1.0))
-        grain_axis = int(np.argmax(ext))
-        for a, coord, sign in planes:
-            b, c = [k for k in range(3) if k != a]
-            p0 = np.empty(3)
-            p0[a], p0[b], p0[c] = coord, lo[b], lo[c]
-            n_obj = np.zeros(3)
-            n_obj[a] = sign
-            e1o, e2o = np.eye(3)[b], np.eye(3)[c]
-            n_world = world_from_obj.R @ n_obj
-            boundary = abs(coord - (maxs_all[a] if sign > 0 else mins_all[a])) < 1.0
-            ao = 1.0 if boundary or box.mesh is not None else 0.55
-            shade = ao * (ambient + diffuse * max(0.0, float(n_world @ light)))
-            fid = len(lut)
-            row = np.zeros(_NCOL, np.float32)
-            row[_R:_B + 1] = np.asarray(app.rgb) * np.asarray(box.tint)
-            row[_SHADE] = shade
-            row[_GRAIN] = app.grain if grain_axis != a else app.grain * 0.3
-            row[_FINE], row[_DIRT] = app.fine, app.dirt
-            row[_DR:_DB + 1] = app.dirt_rgb
-            row[_STEREO] = app.stereo
-            lut.append(row)
-            obj_of_face.append(oi)
-            swap = grain_axis == c  # grain runs along t: across = s
-            bb = raster.face(T.apply(p0), T.R @ e1o, T.R @ e2o, float(ext[b]), float(ext[c]), T.R @ n_obj, fid,
-                             float(lo[b]) + ox, float(lo[c]) + oy, swap, box.mesh, cover)
-            if bb is not None:
-                bb_all = bb if bb_all is None else (min(bb_all[0], bb[0]), max(bb_all[1], bb[1]),
-                                                    min(bb_all[2], bb[2]), max(bb_all[3], bb[3]))
-    return bb_all
+            faces.append((k, a, mid, 1.0 if cam[a] > mid else -1.0))
+            continue
+        for a in range(3):
+            if cam[a] < lo[a]:
+                faces.append((k, a, lo[a], -1.0))
+            elif cam[a] > hi[a]:
+                faces.append((k, a, hi[a], 1.0))
+    if not faces:
+        return None
+    F = len(faces)
+    kk = np.array([f[0] for f in faces])
+    aa = np.array([f[1] for f in faces])
+    bb_ax = np.where(aa == 0, 1, 0)
+    cc_ax = np.where(aa == 2, 1, 2)
+    rows = np.arange(F)
+    lo, hi = lo_a[kk], hi_a[kk]
+    p0 = lo.copy()
+    p0[rows, aa] = [f[2] for f in faces]
+    l1 = (hi - lo)[rows, bb_ax]
+    l2 = (hi - lo)[rows, cc_ax]
+    eye = np.eye(3)
+    e1, e2 = eye[bb_ax], eye[cc_ax]
+    n = eye[aa] * np.array([f[3] for f in faces])[:, None]
+    corners = np.stack([p0, p0 + l1[:, None] * e1, p0 + l2[:, None] * e2, p0 + l1[:, None] * e1 + l2[:, None] * e2],
+                       axis=1) @ T.R.T + T.t
+    zc = corners[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = raster.intr.project(np.where(zc[..., None] > NEAR_MM, corners, np.array([0.0, 0.0, 1.0])))
+    u0 = np.clip(np.floor(uv[..., 0].min(axis=1)) - 1, 0, raster.w).astype(int)
+    u1 = np.clip(np.ceil(uv[..., 0].max(axis=1)) + 2, 0, raster.w).astype(int)
+    v0 = np.clip(np.floor(uv[..., 1].min(axis=1)) - 1, 0, raster.h).astype(int)
+    v1 = np.clip(np.ceil(uv[..., 1].max(axis=1)) + 2, 0, raster.h).astype(int)
+    partly_behind = (zc < NEAR_MM).any(axis=1)
+    u0[partly_behind], v0[partly_behind] = 0, 0
+    u1[partly_behind], v1[partly_behind] = raster.w, raster.h
+    keep = ~(zc < NEAR_MM).all(axis=1) & (u0 < u1) & (v0 < v1)
+    R, t = T.R, T.t
+    p0c, e1c, e2c, nc = p0 @ R.T + t, e1 @ R.T, e2 @ R.T, n @ R.T
+    cn = (nc * p0c).sum(axis=1)
+    ox, oy = obj.tex_offset
+    s_lo = p0[rows, bb_ax] + ox
+    t_lo = p0[rows, cc_ax] + oy
+    k1 = (e1c * p0c).sum(axis=1) - s_lo  # s = e1.X - k1 runs over [s_lo, s_lo + l1]
+    k2 = (e2c * p0c).sum(axis=1) - t_lo
+    # appearance per face: colour, shading (Lambert + ambient, darker inside the object), texture
+    shade_dir = np.maximum(0.0, (n @ world_from_obj.R.T) @ light)
+    plane = p0[rows, aa]
+    bound = np.where(n[rows, aa] > 0, np.asarray(maxs_all)[aa], np.asarray(mins_all)[aa])
+    mesh = np.array([obj.boxes[k].mesh is not None for k in kk])
+    ao = np.where((np.abs(plane - bound) < 1.0) | mesh, 1.0, 0.55)
+    block = np.zeros((F, _NCOL), np.float32)
+    ext = hi - lo
+    grain_axis = np.argmax(ext, axis=1)
+    for i, k in enumerate(kk.tolist()):
+        box = obj.boxes[k]
+        app = obj.appearances[box.appearance]
+        block[i, _R:_B + 1] = np.multiply(app.rgb, box.tint)
+        block[i, _GRAIN] = app.grain if grain_axis[i] != aa[i] else app.grain * 0.3
+        block[i, _FINE], block[i, _DIRT], block[i, _STEREO] = app.fine, app.dirt, app.stereo
+        block[i, _DR:_DB + 1] = app.dirt_rgb
+    block[:, _SHADE] = ao * (ambient + diffuse * shade_dir)
+    base = sum(len(b) for b in lut)
+    lut.append(block)
+    obj_of_face.extend([oi] * F)
+    swap = grain_axis == cc_ax  # grain runs along t: across = s
+    if not keep.any():
+        return None
+    ncl, e1l, e2l = nc.tolist(), e1c.tolist(), e2c.tolist()
+    for i in np.flatnonzero(keep).tolist():
+        raster.face((int(v0[i]), int(v1[i]), int(u0[i]), int(u1[i])), ncl[i], float(cn[i]), e1l[i], float(k1[i]),
+                    e2l[i], float(k2[i]), float(s_lo[i]), float(s_lo[i] + l1[i]), float(t_lo[i]),
+                    float(t_lo[i] + l2[i]), base + i, bool(swap[i]), obj.boxes[kk[i]].mesh, cover)
+    return int(v0[keep].min()), int(v1[keep].max()), int(u0[keep].min()), int(u1[keep].max())
 
 
 def _outer(e: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
@@ -367,7 +387,7 @@ def render(spec: SceneSpec) -> RenderOutput:
     visible = np.zeros(n_obj, np.int64)
     if idx.size:
         f = ras.fid.ravel()[idx]
-        P = np.take(np.stack(lut, axis=1), f, axis=1)  # (columns, pixels): contiguous rows
+        P = np.take(np.concatenate(lut).T, f, axis=1)  # (columns, pixels): contiguous rows
         ga, gb = ras.ga.ravel()[idx], ras.gb.ravel()[idx]
         m = 1.0 + P[_GRAIN] * tex(T["grain"], ga * np.float32(1 / 1.3), gb * np.float32(1 / 30.0))
         m += P[_FINE] * tex(T["fine"], ga * np.float32(1 / 2.5), gb * np.float32(1 / 2.5))
