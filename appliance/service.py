@@ -36,6 +36,7 @@ from appliance.catalogue import Catalogue, load_catalogue
 from appliance.config import AppConfig
 from appliance.diagnostics.http import StatusServer
 from appliance.diagnostics.images import AnnotatedImageRing, ImageJob
+from appliance.diagnostics.plc_tap import ResponseTap
 from appliance.diagnostics.stats import ServiceStats
 from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
@@ -95,7 +96,10 @@ class Service:
         self.catalogue = catalogue if catalogue is not None else load_catalogue(config.catalogue_dir)
         self.camera = camera if camera is not None else \
             registry.load("cameras", config.camera.plugin)(config.camera.options)
-        self.link = link if link is not None else registry.load("plc", config.plc.plugin)(config.plc.options)
+        link = link if link is not None else registry.load("plc", config.plc.plugin)(config.plc.options)
+        self.stats = ServiceStats()
+        # Statistics count what reaches the PLC, answers given by the handshake itself included.
+        self.link = ResponseTap(link, self.stats.record_written)
         self.pipeline = pipeline if pipeline is not None else build_pipeline(config, self.catalogue)
         self.notifier = notifier if notifier is not None else SystemdNotifier()
         self.request_log = request_log
@@ -107,7 +111,6 @@ class Service:
         self.exchange = PlcExchange(self.link, self.detect, settings=handshake_settings(config),
                                     known_carrier_type=lambda code: self.catalogue.by_code(code) is not None,
                                     ready=self.health)
-        self.stats = ServiceStats()
         diag = config.diagnostics
         self.images: AnnotatedImageRing | None = None
         if diag.images.enabled:
@@ -356,7 +359,7 @@ class Service:
                 arrived_s: float, vfc: RigidTransform | None = None, raw_pose: Pose | None = None) -> DetectionResult:
         new = request.request_id != self._last_recorded_id or not request.continuous
         self._last_recorded_id = request.request_id
-        self.stats.record(request, result, new_request=new)
+        self.stats.record(request, result)
         if new or not result.valid:
             log.info("request %d type %d -> %s%s", request.request_id, request.carrier_type, result.code.name,
                      f" ({result.detail})" if result.detail and not result.valid else "")

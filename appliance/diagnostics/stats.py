@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
+from appliance.plc.link import ResponseBlock, StatusBits
 
 # Histogram buckets (ms) of the Prometheus latency histograms.
 LATENCY_BUCKETS_MS: tuple[float, ...] = (2, 4, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 75, 100, 150, 250, 500, 1000)
@@ -27,11 +28,11 @@ class ResultRecord:
 
     time_unix: float
     request_id: int
-    carrier_type: int
-    continuous: bool
+    carrier_type: int | None  # None: answered by the handshake without a detection (request unknown here)
+    continuous: bool | None
     code: str
     valid: bool
-    expected: dict[str, float]
+    expected: dict[str, float] | None
     measured: dict[str, float] | None
     confidence: float
     processing_ms: float
@@ -47,6 +48,19 @@ class ResultRecord:
             expected=_pose_dict(request.expected), measured=_pose_dict(result.pose) if result.pose else None,
             confidence=float(result.confidence), processing_ms=float(result.processing_ms),
             frame_age_ms=float(result.frame_age_ms), stage_ms=dict(result.stage_ms), detail=result.detail)
+
+    @staticmethod
+    def answered_at_once(block: ResponseBlock) -> ResultRecord:
+        """A result the handshake wrote without a detection (bad request, unknown type, timeout, ...)."""
+        try:
+            code = ResultCode(block.result_code).name
+        except ValueError:
+            code = str(block.result_code)
+        return ResultRecord(time_unix=time.time(), request_id=block.response_id, carrier_type=None,
+                            continuous=None, code=code, valid=bool(block.status & StatusBits.VALID),
+                            expected=None, measured=None, confidence=0.0,
+                            processing_ms=block.processing_ms / 10.0, frame_age_ms=float(block.frame_age_ms),
+                            stage_ms={}, detail="answered by the PLC handshake without a detection")
 
     def to_json(self) -> dict:
         return _finite(asdict(self))
@@ -114,16 +128,17 @@ class ServiceStats:
         self.stage_count: dict[str, int] = {}
         self.images_written = 0
         self.images_dropped = 0
+        self._pending: dict[tuple[int, str], ResultRecord] = {}
+        self._last_written_id: int | None = None
 
-    def record(self, request: DetectionRequest, result: DetectionResult, *, new_request: bool = True) -> ResultRecord:
+    def record(self, request: DetectionRequest, result: DetectionResult) -> ResultRecord:
+        """A result the pipeline computed; it counts once it is written (``record_written``)."""
         rec = ResultRecord.of(request, result)
-        self.last_results.append(rec)
-        self.results_by_code[result.code.name] = self.results_by_code.get(result.code.name, 0) + 1
-        if new_request:
-            self.requests_total += 1
-        else:
-            self.continuous_frames_total += 1
-        if result.processing_ms > 0:  # 0: answered without a frame (bad request, camera fault)
+        key = (request.request_id, result.code.name)
+        self._pending[key] = rec
+        while len(self._pending) > 8:  # results that were never written (withdrawn, late) fall out
+            self._pending.pop(next(iter(self._pending)))
+        if result.processing_ms > 0:  # 0: answered without a frame (camera fault)
             self._processing.append(result.processing_ms)
             self.processing_hist.observe(result.processing_ms)
         for stage, ms in result.stage_ms.items():
@@ -133,6 +148,19 @@ class ServiceStats:
             if window is None:
                 window = self._stage_window[stage] = deque(maxlen=self._latency_window)
             window.append(ms)
+        return rec
+
+    def record_written(self, block: ResponseBlock) -> ResultRecord:
+        """A response block with a new result reached the PLC: count it, keep it in ``last_results``."""
+        rec = ResultRecord.answered_at_once(block)
+        rec = self._pending.pop((block.response_id, rec.code), rec)
+        self.last_results.append(rec)
+        self.results_by_code[rec.code] = self.results_by_code.get(rec.code, 0) + 1
+        if block.response_id != self._last_written_id:
+            self.requests_total += 1
+            self._last_written_id = block.response_id
+        else:
+            self.continuous_frames_total += 1
         return rec
 
     def latency_percentiles(self) -> dict[str, object]:

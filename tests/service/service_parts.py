@@ -183,3 +183,28 @@ async def running_service(camera=None, pipeline=None, config=None, plc_port: int
         finally:
             await side.close()
 
+
+
+def small_synthetic_camera(fps: float = 5.0):
+    """The real synthetic camera plugin at the D455's 640x480, slow enough for a 2-core test machine
+    (at 320x240 the pose checks rightly refuse most frames: too few pixels on the face)."""
+    from plugins.cameras.synthetic import Options, SyntheticCamera
+
+    return SyntheticCamera(Options(carrier_types=["euro_pallet"], fps=fps, frames_per_approach=40,
+                                   start_depth_mm=2100.0, end_depth_mm=1900.0))
+
+
+def ground_truth_pipeline(config, camera):
+    """The real Pipeline (pose, validity) with the detector replaced by the camera's ground-truth corners."""
+    from appliance.catalogue import load_catalogue
+    from appliance.pipeline import Pipeline
+    from appliance.pose.oracle import OracleLandmarkDetector
+
+    class FrameTruth(OracleLandmarkDetector):
+        def detect(self, frame, carrier, expected, vehicle_from_camera):
+            gt = camera.ground_truth_for(frame.frame_number)
+            self.set_truth(None if gt is None else gt.landmarks_px, frame.frame_number)
+            return super().detect(frame, carrier, expected, vehicle_from_camera)
+
+    return Pipeline(load_catalogue(config.catalogue_dir), FrameTruth(), config.pose, config.validity,
+                    config.envelope)

@@ -17,6 +17,7 @@ from appliance.diagnostics.images import AnnotatedImageRing, ImageJob, annotate,
 from appliance.diagnostics.stats import ServiceStats
 from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
 from appliance.geometry import CameraIntrinsics, project_landmarks
+from appliance.plc.link import ResponseBlock, StatusBits
 
 INTR = CameraIntrinsics(640, 480, 385.0, 385.0, 319.5, 239.5)
 MOUNT = MountingSettings().vehicle_from_camera()
@@ -38,26 +39,43 @@ def _result(code=ResultCode.OK, pose=Pose(1500.0, 20.0, 1.0), processing_ms=8.0)
                                     frame_age_ms=3.0, stage_ms={"landmarks": 5.0, "pose": 2.0})
 
 
-def test_stats_count_codes_and_give_percentiles():
+_SEQ = [0]
+
+
+def _answer(stats: ServiceStats, req: DetectionRequest, result: DetectionResult | None, code=ResultCode.OK):
+    """The service records a computed result, then the tap sees its block written."""
+    if result is not None:
+        stats.record(req, result)
+        code = result.code
+    _SEQ[0] += 1
+    stats.record_written(ResponseBlock(status=StatusBits.DONE | (StatusBits.VALID if code is ResultCode.OK else 0),
+                                       response_id=req.request_id, result_code=int(code), result_seq=_SEQ[0]))
+
+
+def test_stats_count_what_was_written_and_give_percentiles():
     stats = ServiceStats(last_results=3)
-    req = DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=7)
     for i in range(10):
-        stats.record(req, _result(processing_ms=float(i + 1))[1])
-    stats.record(req, DetectionResult(ResultCode.BAD_REQUEST, detail="nan"))
+        _answer(stats, DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=i + 1),
+                _result(processing_ms=float(i + 1))[1])
+    # answered by the handshake alone: no detection, still counted and listed
+    _answer(stats, DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=11), None, ResultCode.BAD_REQUEST)
+    # computed but never written (the request was withdrawn): not counted
+    stats.record(DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=12), _result()[1])
     assert stats.requests_total == 11
     assert stats.results_by_code["OK"] == 10 and stats.results_by_code["BAD_REQUEST"] == 1
     assert len(stats.last_results) == 3 and stats.last_results[-1].code == "BAD_REQUEST"
+    assert stats.last_results[-1].carrier_type is None and stats.last_results[-2].carrier_type == 1
     pct = stats.latency_percentiles()
-    assert pct["window"] == 10  # the frame-less answer does not count as a latency
-    assert pct["p50_ms"] == pytest.approx(5.5) and pct["max_ms"] == 10.0
+    assert pct["window"] == 11  # every computed result is a latency sample
+    assert pct["p50_ms"] == pytest.approx(6.0) and pct["max_ms"] == 10.0
     assert pct["stages"]["landmarks"]["p50_ms"] == 5.0
 
 
 def test_metrics_text_is_prometheus_exposition():
     stats = ServiceStats()
     req = DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=1)
-    stats.record(req, _result(processing_ms=9.0)[1])
-    stats.record(req, _result(processing_ms=31.0)[1])
+    _answer(stats, req, _result(processing_ms=9.0)[1])
+    _answer(stats, DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=2), _result(processing_ms=31.0)[1])
     text = metrics.render(stats, {"ready": True, "plc": {"plugin": "modbus", "connected": True},
                                   "camera": {"plugin": "synthetic", "streaming": True, "frames": 5, "faults": 0}})
     lines = text.splitlines()
@@ -87,7 +105,7 @@ async def _get(port: int, path: str, method: str = "GET") -> tuple[int, bytes]:
 
 async def test_status_endpoint_serves_status_metrics_images_and_is_read_only(tmp_path):
     stats = ServiceStats()
-    stats.record(DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=3), _result()[1])
+    _answer(stats, DetectionRequest(1, Pose(1500.0, 0.0, 0.0), request_id=3), _result()[1])
     ring = AnnotatedImageRing(tmp_path / "img", keep_last=5)
     ring.open()
     (tmp_path / "img" / "00000001-r00003-ok.jpg").write_bytes(b"\xff\xd8jpeg")

@@ -1,0 +1,73 @@
+"""The service with the real pipeline (pose, validity) and the real synthetic camera, diagnostics switched on."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import pytest
+from service_parts import ground_truth_pipeline, make_config, running_service, small_synthetic_camera
+
+from appliance.catalogue import load_catalogue
+from appliance.domain import Pose, ResultCode
+from appliance.loopback import free_loopback_port
+from appliance.plc.link import StatusBits
+
+
+async def _http_get(port: int, path: str) -> tuple[int, bytes]:
+    reader, writer = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port), 5)
+    writer.write(f"GET {path} HTTP/1.1\r\nHost: x\r\n\r\n".encode())
+    await writer.drain()
+    data = await asyncio.wait_for(reader.read(), 5)
+    writer.close()
+    await writer.wait_closed()
+    head, _, body = data.partition(b"\r\n\r\n")
+    return int(head.split()[1]), body
+
+
+async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics(tmp_path):
+    port = free_loopback_port()
+    base = make_config()
+    diag = base.diagnostics.model_copy(update={
+        "images": base.diagnostics.images.model_copy(update={"enabled": True, "directory": tmp_path, "keep_last": 3}),
+        "http": base.diagnostics.http.model_copy(update={"enabled": True, "port": port}),
+        "prometheus": base.diagnostics.prometheus.model_copy(update={"enabled": True})})
+    config = base.model_copy(update={"diagnostics": diag})
+    camera = small_synthetic_camera()
+    pipeline = ground_truth_pipeline(config, camera)
+    used: dict[int, int] = {}
+    catalogue = load_catalogue()
+
+    def observe(request, result, frame, arrived):
+        if frame is not None:
+            used.setdefault(request.request_id, frame.frame_number)
+
+    async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) \
+            as (service, plc, _):
+        for _ in range(4):
+            gt = camera.ground_truth_for(service.hub.latest.frame_number)
+            code = catalogue.by_name(gt.request.carrier_type).code
+            block = await plc.single_shot(code, gt.request.expected)
+            assert block.result_code == ResultCode.OK and block.status & StatusBits.VALID, block
+            true = camera.ground_truth_for(used[block.response_id]).true_pose()
+            err = Pose(block.depth, block.offset, block.yaw).minus(true)
+            # the spec's tolerance: 1 % of the true depth in depth and offset, 1 degree in yaw
+            assert abs(err.depth_mm) <= 0.01 * true.depth_mm and abs(err.offset_mm) <= 0.01 * true.depth_mm
+            assert abs(err.yaw_deg) <= 1.0
+        bad = await plc.single_shot(code, Pose(9000.0, 0.0, 0.0))  # beyond the working range
+        assert bad.result_code == ResultCode.BAD_REQUEST
+        status, body = await _http_get(port, "/status")
+        doc = json.loads(body)
+        assert status == 200 and doc["ready"] and doc["requests_total"] == 5
+        assert doc["last_results"][0]["code"] == "BAD_REQUEST" and doc["last_results"][1]["valid"]
+        assert doc["latency"]["p50_ms"] > 0
+        status, body = await _http_get(port, "/metrics")
+        assert b'carrier_appliance_results_total{code="OK"} 4' in body
+        for _ in range(200):  # images are written off the request path; wait for the writer
+            if service.stats.images_written >= 4:
+                break
+            await asyncio.sleep(0.02)
+        names = sorted(p.name for p in tmp_path.iterdir())
+        assert len(names) == 3 and all(n.endswith("-ok.jpg") for n in names), names  # ring of 3
+        status, body = await _http_get(port, "/images/latest.jpg")
+        assert status == 200 and body[:2] == b"\xff\xd8"
