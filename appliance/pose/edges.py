@@ -32,12 +32,17 @@ class EdgeFit:
     s_mm: float
     sigma_mm: float
     rows: int            # rows that gave an edge
-    rows_searched: int   # rows inside the image that were searched
+    rows_searched: int   # rows searched (inside the image vertically)
     colour_rows: int     # rows whose edge came from colour (sub-pixel)
+    hidden_rows: int = 0  # rows whose predicted edge lies outside the image or behind something nearer
 
     @property
     def share(self) -> float:
         return self.rows / self.rows_searched if self.rows_searched else 0.0
+
+    @property
+    def hidden_share(self) -> float:
+        return self.hidden_rows / self.rows_searched if self.rows_searched else 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,7 +83,7 @@ def _edge(frame: RGBDFrame, view: ViewGeometry, H: np.ndarray, y_edge: float, z_
     ua, va = apply_h(H, np.array([y_edge, y_edge]), np.array([z_hi, z_lo]))
     v_min, v_max = max(math.ceil(min(va)), 0), min(math.floor(max(va)), img_h - 1)
     if v_max < v_min:
-        return None
+        return EdgeFit(math.nan, math.inf, 0, 0, 0, 0)
     rows = np.arange(v_min, v_max + 1)
     if rows.size > p.max_rows:
         rows = rows[np.linspace(0, rows.size - 1, p.max_rows).round().astype(np.int64)]
@@ -107,9 +112,14 @@ def _edge(frame: RGBDFrame, view: ViewGeometry, H: np.ndarray, y_edge: float, z_
     score = score - 1e-3 * np.abs(e - S)[None, :] / S  # ties: nearest to the prediction
     best = np.argmax(score, axis=1)
     found = score[np.arange(rows.size), best] >= p.min_score
-    searched = int(in_img.any(axis=1).sum())
+    searched = int(rows.size)
+    # Hidden: the predicted edge is off the image, or the pixels there are nearer than the face (occluder).
+    mid = slice(S - 2, S + 3)
+    nearer = (z[:, mid] > 0) & (z[:, mid] < zp[:, mid] - p.on_plane_mm)
+    hidden = ~in_img[:, S] | (nearer.sum(axis=1) >= 3)
+    n_hidden = int((hidden & ~found).sum())
     if not found.any():
-        return EdgeFit(math.nan, math.inf, 0, searched, 0)
+        return EdgeFit(math.nan, math.inf, 0, searched, 0, n_hidden)
     eb = e[best]
     if side < 0:
         eb = n_col - eb  # back to unmirrored boundary index (between columns eb-1 and eb)
@@ -150,4 +160,4 @@ def _edge(frame: RGBDFrame, view: ViewGeometry, H: np.ndarray, y_edge: float, z_
     n = sk.size
     spread = float(sk.std(ddof=1)) if n > 2 else mm_per_px
     sigma = math.hypot(spread / math.sqrt(n), p.sigma_floor_px * mm_per_px)
-    return EdgeFit(float(sk.mean()), sigma, int(n), searched, int(sel.sum()) if use_colour else 0)
+    return EdgeFit(float(sk.mean()), sigma, int(n), searched, int(sel.sum()) if use_colour else 0, n_hidden)

@@ -46,6 +46,8 @@ class PoseEstimate:
     quad_area_px: float = 0.0
     depth_coverage: float = 0.0
     n_points: int = 0
+    occluded_share: float = 0.0            # face points in front of the plane (something nearer hides them)
+    visible_inlier_share: float = 0.0      # plane inliers among the points not hidden by something nearer
     plane: LineFit | None = None
     plane_noise_mm: float = math.nan       # expected noise sigma at the face's distance
     left: EdgeFit | None = None
@@ -134,6 +136,13 @@ class PoseEstimator:
             return est
         normal, rho = line.normal()
         t = tangent(normal)
+        # Points well in front of the plane are hidden by something nearer (occluder): they neither
+        # support nor contradict the face. Points behind it, where the face should be solid, contradict it.
+        signed = P[:, :2] @ normal - rho
+        occluded = signed < -inlier
+        est.occluded_share = float(occluded.mean())
+        n_vis = int((~occluded).sum())
+        est.visible_inlier_share = line.n_inliers / n_vis if n_vis else 0.0
 
         # Lateral evidence: side edges, else the landmarks on the plane.
         lm_s, lm_z = _on_plane(view, pts, normal, rho)
@@ -142,9 +151,8 @@ class PoseEstimator:
                                 colour_search_px=s.edge_colour_search_px, min_colour_step=s.edge_min_colour_step,
                                 sigma_floor_px=s.edge_sigma_floor_px, max_rows=s.edge_max_rows)
             est.left, est.right = refine_edges(frame, view, fm, H, normal, rho, mm_px, params)
-        min_share = self.validity.min_edge_row_share
-        good_l = est.left is not None and est.left.rows >= 3 and est.left.share >= min_share
-        good_r = est.right is not None and est.right.rows >= 3 and est.right.share >= min_share
+        good_l = edge_confirmed(est.left, self.validity)
+        good_r = edge_confirmed(est.right, self.validity)
         if good_l and good_r:
             est.width_mm = est.left.s_mm - est.right.s_mm
         lm_width = 0.5 * ((lm_s[0] - lm_s[1]) + (lm_s[3] - lm_s[2]))
@@ -158,7 +166,9 @@ class PoseEstimator:
         est.bottom_z_mm = float(0.5 * (lm_z[2] + lm_z[3]))
 
         # Study-style reference regions on the same pixels: a second yaw and depth.
+        # (inlier points only: the regions check the plane's yaw and depth against where the solid parts are)
         reg = fm.region_of(ys, zs, s.reference_region_shrink_mm + s.face_mask_margin_px * mm_px)
+        reg = np.where(line.inlier_mask, reg, -1)
         est.regions, est.regions_used = _regions_estimate(reg, P, fused.centre_s, normal, rho, t, len(fm.region_names))
 
         if s.pnp_cross_check:
@@ -169,6 +179,16 @@ class PoseEstimator:
         est.neighbours = find_neighbours(frame, view, fm, normal, rho, s_left, s_right, mm_px,
                                          self.validity.neighbour_max_gap_mm, self.validity.neighbour_depth_window_mm)
         return est
+
+
+def edge_confirmed(e: EdgeFit | None, v: ValiditySettings) -> bool:
+    """An edge found in enough of the rows searched."""
+    return e is not None and e.rows >= 3 and e.share >= v.min_edge_row_share
+
+
+def edge_hidden(e: EdgeFit | None) -> bool:
+    """An edge that cannot be seen: outside the image or behind something nearer in most rows."""
+    return e is None or e.rows_searched == 0 or e.hidden_share >= 0.5
 
 
 def _quad_area(p: np.ndarray) -> float:

@@ -59,7 +59,7 @@ def print_report(summary: dict, methods: list[str]) -> None:
             print(f"uncertainty check: |error| <= 2 sigma for {cal[0]:.1%} (depth), {cal[1]:.1%} (offset), "
                   f"{cal[2]:.1%} (yaw) of valid results (95.4 % if the sigmas are honest)")
         if m == "ours":
-            print("targets:")
+            print("targets (frames at 0.8-3.0 m):")
             for t in ms["targets"]:
                 print(f"  [{'met' if t['met'] else 'NOT MET'}] {t['target']}: {t['measured']}")
     print()

@@ -68,6 +68,7 @@ class FrameScore:
     sigma: Pose | None = None
     true_depth_mm: float = math.nan
     true_yaw_deg: float = math.nan
+    ref_depth_mm: float = math.nan  # true depth, or the expected one without a target
     stage_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -129,8 +130,13 @@ def group(scores: list[FrameScore], key: str) -> dict[str, list[FrameScore]]:
     return out
 
 
+TARGET_DEPTH_MM = (800.0, 3000.0)
+
+
 def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:
-    """The issue's targets: (what, met, measured)."""
+    """The issue's targets, on frames whose true (or, without a target, expected) depth is 0.8-3.0 m."""
+    lo, hi = TARGET_DEPTH_MM
+    scores = [s for s in scores if lo <= s.ref_depth_mm <= hi]
     res = []
     for k, ss in group(scores, "klass").items():
         if k == NO_CARRIER:

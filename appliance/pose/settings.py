@@ -61,7 +61,7 @@ class PoseSettings(_Settings):
         3.0, gt=0, le=20,
         description="Plane inlier band: the larger of plane_inlier_distance_mm and this many expected noise sigmas.")
     depth_noise_correlation_px: float = Field(
-        10.0, ge=1, le=100,
+        16.0, ge=1, le=100,
         description="Spatial correlation length of the depth noise, pixels (stereo matching windows); the plane "
                     "fit's uncertainty treats blocks of this size as clusters of correlated noise (cluster-robust "
                     "covariance), so that neighbouring pixels are not counted as independent evidence.")
@@ -130,8 +130,11 @@ class ValiditySettings(_Settings):
         40.0, ge=0, description="The landmark quadrilateral must be convex, in TL, TR, BR, BL order and at least "
                                 "this large, pixels^2.")
     require_both_edges: bool = Field(
-        True, description="Both side edges of the face must be found on depth/colour; off: one edge plus the "
-                          "catalogue width may give the offset.")
+        False, description="Both side edges of the face must be found on depth/colour. Off (default): when one edge "
+                           "cannot be seen (outside the image, or behind something nearer) the other edge plus the "
+                           "catalogue width gives the offset; an edge in view that is not found always fails.")
+    max_occluded_share: float = Field(
+        0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     min_edge_row_share: float = Field(
         0.5, ge=0, le=1, description="Share of the searched rows in which a side edge must be found (0..1).")
     disagreement_sigmas: float = Field(

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from appliance.domain import Landmarks, Pose, ResultCode
-from appliance.pose.estimator import PoseEstimate
+from appliance.pose.estimator import PoseEstimate, edge_confirmed, edge_hidden
 from appliance.pose.settings import ValiditySettings
 
 
@@ -119,21 +119,26 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     plane = est.plane
     if est.depth_coverage < v.min_depth_coverage:
         fail("depth_coverage", f"depth on {est.depth_coverage:.0%} of the face < {v.min_depth_coverage:.0%}")
-    if plane.inlier_share < v.min_inlier_share:
-        fail("plane_inliers", f"plane inliers {plane.inlier_share:.0%} < {v.min_inlier_share:.0%}")
+    if est.visible_inlier_share < v.min_inlier_share:
+        fail("plane_inliers", f"plane inliers {est.visible_inlier_share:.0%} of the visible face < "
+                              f"{v.min_inlier_share:.0%}")
+    if est.occluded_share > v.max_occluded_share:
+        fail("occlusion", f"{est.occluded_share:.0%} of the face hidden by something nearer > "
+                          f"{v.max_occluded_share:.0%}")
     max_rms = max(v.max_plane_residual_mm, v.max_plane_residual_sigmas * est.plane_noise_mm)
     if plane.rms_mm > max_rms:
         fail("plane_residual", f"plane residual {plane.rms_mm:.1f} mm > {max_rms:.1f} mm")
-    edges = [e for e in (est.left, est.right) if e is not None and e.rows >= 3 and e.share >= v.min_edge_row_share]
-    if v.require_both_edges and len(edges) < 2:
-        fail("edges", f"{len(edges)} of 2 side edges found")
-    elif not edges:
+    edges = [e for e in (est.left, est.right) if edge_confirmed(e, v)]
+    hidden = [e for e in (est.left, est.right) if not edge_confirmed(e, v) and edge_hidden(e)]
+    if not edges:
         fail("edges", "no side edge found")
+    elif len(edges) < 2 and (v.require_both_edges or not hidden):
+        fail("edges", "only one side edge found" + ("" if hidden else ", the other one is in view"))
 
     # 3D size against the catalogue.
     w_tol = max(v.face_width_tolerance_mm, fm.width_mm * v.face_width_tolerance_pct / 100.0)
     h_tol = max(v.face_height_tolerance_mm, fm.height_mm * v.face_height_tolerance_pct / 100.0)
-    if not (abs(est.width_mm - fm.width_mm) <= w_tol):
+    if len(edges) == 2 and not (abs(est.width_mm - fm.width_mm) <= w_tol):
         fail("face_width", f"face width {est.width_mm:.0f} mm, catalogue {fm.width_mm:.0f} ± {w_tol:.0f} mm")
     if not (abs(est.height_mm - fm.height_mm) <= h_tol):
         fail("face_height", f"face height {est.height_mm:.0f} mm, catalogue {fm.height_mm:.0f} ± {h_tol:.0f} mm")
@@ -177,7 +182,7 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
 
     confidence = _confidence(sigma, tol, mean_conf)
     names = {n for n, _ in failed}
-    no_face = (plane.inlier_share < 0.5 * v.min_inlier_share or not edges
+    no_face = (est.visible_inlier_share < 0.5 * v.min_inlier_share or not edges
                or ("pnp_agreement" in names and "face_width" in names))
     if failed:
         code = ResultCode.NO_CARRIER if no_face else ResultCode.LOW_CONFIDENCE

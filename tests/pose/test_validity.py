@@ -1,0 +1,165 @@
+"""Validity refuses what it must: wrong landmarks, no carrier, out of envelope, a second carrier."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import generated
+from scene import Placed, Scene, landmarks_of, render
+
+from appliance.detector import LandmarkDetector
+from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode, RGBDFrame
+from appliance.geometry import pose_from_model_to_camera, project_landmarks
+from appliance.pipeline import Pipeline
+from appliance.pose.oracle import OracleLandmarkDetector, parse_oracle_spec
+
+
+def _pose(s):
+    return pose_from_model_to_camera(s.carriers[s.request.target].model_to_camera, s.vehicle_from_camera.inverse())
+
+
+@pytest.fixture(scope="module")
+def euro_frame(catalogue):
+    # a near, unoccluded Euro pallet that is valid with true landmarks
+    s = generated(catalogue, "euro_pallet", 0)
+    return s
+
+
+def _run(catalogue, s, points, expected=None, conf=None):
+    det = OracleLandmarkDetector()
+    det.set_truth(points, 1)
+    pipe = Pipeline(catalogue, det)
+    ct = catalogue.get("euro_pallet") if s is None else catalogue.get(s.carriers[s.request.target].carrier_type.name)
+    exp = expected if expected is not None else s.request.expected
+    return pipe.process_traced(s.frame, DetectionRequest(ct.code, exp), s.vehicle_from_camera)
+
+
+def test_true_landmarks_are_valid(catalogue, euro_frame):
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
+    assert tr.result.code is ResultCode.OK, tr.result.detail
+    assert 0.9 < tr.result.confidence <= 1.0
+
+
+def test_landmarks_shifted_by_a_block_width_are_refused(catalogue, euro_frame):
+    true = _pose(euro_frame)
+    cam = euro_frame.vehicle_from_camera.inverse()
+    intr = euro_frame.frame.intrinsics
+    for shift in (+100.0, -100.0):  # one outer block (100 mm) along the face
+        wrong = Pose(true.depth_mm, true.offset_mm + shift, true.yaw_deg)
+        pts = project_landmarks(wrong, 800, 144, cam, intr)
+        tr = _run(catalogue, euro_frame, pts)
+        assert not tr.result.valid, (shift, tr.result.detail)
+        assert tr.result.code in (ResultCode.LOW_CONFIDENCE, ResultCode.NO_CARRIER)
+        assert tr.result.pose is None
+
+
+@pytest.mark.parametrize("order", [[1, 0, 3, 2], [2, 3, 0, 1], [3, 0, 1, 2], [0, 3, 2, 1]])
+def test_landmarks_in_the_wrong_order_are_refused(catalogue, euro_frame, order):
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px[order])
+    assert not tr.result.valid
+    assert "order" in tr.result.detail or "convex" in tr.result.detail or tr.result.code is ResultCode.NO_CARRIER
+
+
+def test_missing_carrier_is_no_carrier_even_with_confident_landmarks(catalogue):
+    # the requested type is not in view; the oracle claims one at the expected pose with full confidence
+    for i in range(3):
+        s = generated(catalogue, "industrial_pallet", 100 + i, no_carrier_share=1.0)
+        assert s.request.target is None
+        det = OracleLandmarkDetector()
+        det.set_truth(None, i)
+        ct = catalogue.get("industrial_pallet")
+        r = Pipeline(catalogue, det).process(s.frame, DetectionRequest(ct.code, s.request.expected),
+                                             s.vehicle_from_camera)
+        assert not r.valid and r.pose is None, r.detail
+        assert r.code in (ResultCode.NO_CARRIER, ResultCode.LOW_CONFIDENCE)
+
+
+def test_zero_confidence_landmarks_are_no_carrier(catalogue, euro_frame):
+    det = OracleLandmarkDetector(parse_oracle_spec("oracle:0:none"))
+    det.set_truth(None, 0)
+    ct = catalogue.get("euro_pallet")
+    r = Pipeline(catalogue, det).process(euro_frame.frame, DetectionRequest(ct.code, euro_frame.request.expected),
+                                         euro_frame.vehicle_from_camera)
+    assert r.code is ResultCode.NO_CARRIER
+
+
+def test_pose_outside_the_envelope_is_out_of_range(catalogue, euro_frame):
+    true = _pose(euro_frame)
+    far = Pose(true.depth_mm, true.offset_mm + 350.0, true.yaw_deg)
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px, expected=far)
+    assert tr.result.code is ResultCode.OUT_OF_RANGE, tr.result.detail
+    assert tr.result.pose is None and tr.raw_pose is not None
+
+
+def _two_pallets(catalogue, gap_mm=120.0):
+    ct = catalogue.get("euro_pallet")
+    a = Pose(1600.0, 0.0, 2.0)
+    b = Pose(1600.0, 800.0 + gap_mm, 2.0)
+    sc = Scene([Placed(ct, a), Placed(ct, b, (150, 120, 90))], seed=4)
+    frame, T = render(sc)
+    return ct, a, b, sc, frame, T
+
+
+def test_second_carrier_beside_the_one_found(catalogue):
+    ct, a, b, sc, frame, T = _two_pallets(catalogue)
+    det = OracleLandmarkDetector()
+    pipe = Pipeline(catalogue, det)
+    det.set_truth(landmarks_of(ct, a, sc), 0)
+    # the request is clearly about the right one: valid
+    r = pipe.process_traced(frame, DetectionRequest(ct.code, Pose(1620.0, 40.0, 0.0)), T)
+    assert r.result.code is ResultCode.OK, r.result.detail
+    assert len(r.estimate.neighbours) == 1 and r.estimate.neighbours[0].side == +1
+    assert abs(r.estimate.neighbours[0].centre_xy[1] - b.offset_mm) < 60
+    # the request points between the two: ambiguous, refused
+    mid = Pose(1600.0, 0.5 * (a.offset_mm + b.offset_mm), 0.0)
+    r = pipe.process_traced(frame, DetectionRequest(ct.code, mid), T)
+    assert r.result.code is ResultCode.LOW_CONFIDENCE and "expected position" in r.result.detail, r.result.detail
+    # the detector locked onto the wrong one (the request is about the left pallet): refused
+    r = pipe.process_traced(frame, DetectionRequest(ct.code, Pose(1600.0, b.offset_mm - 180.0, 0.0)), T)
+    assert not r.result.valid, r.result.detail
+
+
+class _Broken(LandmarkDetector):
+    key = "broken"
+
+    def detect(self, frame, carrier, expected, vehicle_from_camera):
+        raise RuntimeError("inference session died")
+
+
+def test_pipeline_never_raises(catalogue, euro_frame):
+    s = euro_frame
+    req = DetectionRequest(1, s.request.expected)
+    r = Pipeline(catalogue, _Broken(None)).process(s.frame, req, s.vehicle_from_camera)
+    assert r.code is ResultCode.INTERNAL_ERROR and "inference session died" in r.detail
+    r = Pipeline(catalogue, OracleLandmarkDetector()).process(s.frame, DetectionRequest(999, s.request.expected),
+                                                              s.vehicle_from_camera)
+    assert r.code is ResultCode.UNKNOWN_CARRIER_TYPE and "999" in r.detail
+    r = Pipeline(catalogue, OracleLandmarkDetector()).process(s.frame, DetectionRequest(1, Pose(float("nan"), 0, 0)),
+                                                              s.vehicle_from_camera)
+    assert r.code is ResultCode.BAD_REQUEST
+    # an empty depth image and garbage landmarks: an answer, not an exception
+    blank = RGBDFrame(np.zeros_like(s.frame.color), np.zeros_like(s.frame.depth), s.frame.intrinsics)
+    for pts in (s.landmarks_px, np.full((4, 2), np.nan), np.array([[1e9, 1e9]] * 4), np.zeros((4, 2))):
+        det = OracleLandmarkDetector()
+        det.set_truth(pts, 0)
+        for frame in (blank, s.frame):
+            if frame is s.frame and pts is s.landmarks_px:
+                continue  # the one right combination
+            r = Pipeline(catalogue, det).process(frame, req, s.vehicle_from_camera)
+            assert not r.valid and r.code in (ResultCode.NO_CARRIER, ResultCode.LOW_CONFIDENCE), (frame is blank, r.detail)
+    # a detector handing back something that is not Landmarks
+    class _Odd(LandmarkDetector):
+        def detect(self, *a):
+            return None
+    assert Pipeline(catalogue, _Odd(None)).process(s.frame, req, s.vehicle_from_camera).code is ResultCode.INTERNAL_ERROR
+
+
+def test_paper_method_reports_every_computed_pose(catalogue, euro_frame):
+    det = OracleLandmarkDetector()
+    det.set_truth(euro_frame.landmarks_px, 0)
+    r = Pipeline(catalogue, det, method="paper").process(
+        euro_frame.frame, DetectionRequest(1, euro_frame.request.expected), euro_frame.vehicle_from_camera)
+    assert r.valid and r.stage_ms["validity"] == 0.0
+    err = r.pose.minus(_pose(euro_frame))
+    assert abs(err.depth_mm) < 100 and abs(err.offset_mm) < 100  # the study's method, not ours: coarse
+    _ = Landmarks
