@@ -120,3 +120,22 @@ async def test_stop_leaves_ready_clear_and_no_request_half_answered(known_type):
         assert not block.status & (StatusBits.READY | StatusBits.BUSY | StatusBits.VALID)
         assert block.response_id == rid and block.result_code == ResultCode.INTERNAL_ERROR
         assert math.isnan(block.depth) and pipeline.closed
+
+
+async def test_requests_are_logged_beside_a_recording_once_per_request(tmp_path, known_type):
+    from appliance.recording import RequestLog, read_request_log
+
+    log = RequestLog(tmp_path / "site.db3")
+    try:
+        async with running_service(request_log=log) as (service, plc, _):
+            await plc.single_shot(known_type, Pose(1500.0, 10.0, 1.0))
+            await plc.request(known_type, Pose(1600.0, 0.0, 0.0), continuous=True)
+            await plc.wait(lambda b: b.status & StatusBits.DONE and b.response_id == 2)
+            await asyncio.sleep(0.3)  # several continuous results: still one line
+            await plc.clear()
+            await plc.wait(lambda b: not b.status & StatusBits.DONE)
+    finally:
+        log.close()
+    lines = read_request_log(tmp_path / "site.db3")
+    assert [(r["request_id"], r["continuous"]) for r in lines] == [(1, False), (2, True)]
+    assert lines[0]["expected"]["offset_mm"] == pytest.approx(10.0)
