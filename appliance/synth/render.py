@@ -33,6 +33,7 @@ class RenderOutput:
     object_index: np.ndarray     # HxW int16: index into spec.objects, -1 floor/walls/sky
     visible_px: np.ndarray       # per object: pixels it wins in the z-buffer
     alone_px: np.ndarray         # per carrier object: pixels it would cover alone (0 for others)
+    # visible_px of a carrier counts the pixels of its silhouette showing it or its own goods
 
 
 # ----------------------------------------------------------------------------- textures
@@ -409,6 +410,13 @@ def render(spec: SceneSpec) -> RenderOutput:
     alone = np.zeros(n_obj, np.int64)
     for oi, cov in covers.items():
         alone[oi] = int(np.count_nonzero(cov))
+        # the carrier's own goods hide its deck, not its face: they do not count against it
+        goods = [j for j, o in enumerate(spec.objects) if o.attached_to == oi]
+        if goods:
+            own = obj_index == oi
+            for j in goods:
+                own |= obj_index == j
+            visible[oi] = int(np.count_nonzero(cov & own))
     return RenderOutput(lin, depth, ir, obj_index, visible, alone)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -105,9 +106,10 @@ def sample_scene(rng: np.random.Generator, catalogue: Catalogue, options: SceneO
                 tags["second"] = True
                 break
     objects: list[SceneObject] = list(carriers)
-    for c in carriers:
+    for ci, c in enumerate(carriers):
         if rng.random() < opt.load_share:
-            objects.append(bg.load_object(rng, catalogue.get(c.carrier_type or ""), c.placement))
+            goods = bg.load_object(rng, catalogue.get(c.carrier_type or ""), c.placement)
+            objects.append(replace(goods, attached_to=ci))
     if carriers and rng.random() < opt.occlusion_share:
         occ = bg.occluder_object(rng, (mounting.x_mm, mounting.y_mm), pose, requested.face.width_mm,
                                  requested.face.height_mm)

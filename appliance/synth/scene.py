@@ -85,6 +85,7 @@ class SceneObject:
     appearances: tuple[Appearance, ...]
     carrier_type: str | None = None
     tex_offset: tuple[float, float] = (0.0, 0.0)
+    attached_to: int | None = None  # goods: index of the carrier they sit on (does not count as occluding it)
 
 
 @dataclass(frozen=True, slots=True)

@@ -123,3 +123,12 @@ def test_perturbation_classes_and_category_shares(catalogue):
     assert 2 <= counts["no_carrier"] <= 30
     assert 8 <= counts["second"] <= 45
     assert 8 <= counts["occluded"] <= 45
+
+
+def test_goods_on_a_carrier_do_not_count_as_occlusion(catalogue):
+    opt = SceneOptions(no_carrier_share=0.0, second_carrier_share=0.0, occlusion_share=0.0, load_share=1.0)
+    spec = sample_scene(frame_rng(2, "goods", 0), catalogue, opt, (640, 480), ["euro_pallet"])
+    goods = [o for o in spec.objects if o.attached_to == spec.target]
+    assert len(goods) == 1 and goods[0].kind == "load"
+    s = render_sample(spec, catalogue)
+    assert s.carriers[s.request.target].visible_fraction > 0.99
