@@ -8,6 +8,8 @@ with the cryptography package; no private key is committed.
 
 from __future__ import annotations
 
+import socket
+
 import pytest
 from opcua_parts import Identity, LoopThread, Pki
 
@@ -27,7 +29,7 @@ def pki(tmp_path_factory) -> Pki:
     made = {}
     for name in ("appliance", "plc", "stranger"):
         uri = f"urn:carrier-appliance:test:{name}"
-        cert, key = create_certificate(uri, f"test {name}", ["localhost"], ["127.0.0.1"], days=30)
+        cert, key = create_certificate(uri, f"test {name}", ["localhost", socket.gethostname()], ["127.0.0.1"], days=30)
         (root / name).mkdir()
         cert_path, key_path = root / name / f"{name}.der", root / name / f"{name}.key.pem"
         cert_path.write_bytes(cert)

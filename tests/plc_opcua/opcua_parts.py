@@ -84,3 +84,13 @@ async def eventually(check, timeout_s: float = 5.0, period_s: float = 0.01):
         if loop.time() > deadline:
             raise AssertionError(f"condition not met within {timeout_s} s")
         await asyncio.sleep(period_s)
+
+
+async def drain(peer, link) -> RequestBlock:
+    """Take every queued snapshot; the last one (the current block)."""
+    block = await peer.call(link.next_request(0.0))
+    while True:
+        nxt = await peer.call(link.next_request(0.0))
+        if nxt == block:
+            return block
+        block = nxt

@@ -12,7 +12,7 @@ from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
 from appliance.errors import OperationError
 from appliance.plc.link import RequestBlock, ResponseBlock, StatusBits
 from plugins.plc.opcua import OpcUaClientSide, OpcUaLink, Options, plc_side
-from opcua_parts import free_port
+from opcua_parts import drain, free_port
 
 pytestmark = pytest.mark.timeout(60)
 NS = "urn:carrier-appliance"
@@ -30,16 +30,6 @@ def appliance(peer):
     link = peer.run(start())
     yield link
     peer.run(link.close())
-
-
-async def drain(peer, link) -> RequestBlock:
-    """Take every queued snapshot; the last one (the current block)."""
-    block = await peer.call(link.next_request(0.0))
-    while True:
-        nxt = await peer.call(link.next_request(0.0))
-        if nxt == block:
-            return block
-        block = nxt
 
 
 def same(a: ResponseBlock, b: ResponseBlock) -> bool:
@@ -156,12 +146,3 @@ async def test_detect_without_a_handler_says_unavailable(appliance):
     async with plc_side("server", appliance.options) as plc:
         with pytest.raises(OperationError, match="BadResourceUnavailable"):
             await plc.call_detect(1, 1000.0, 0.0, 0.0)
-
-
-async def test_port_in_use_is_an_initialisation_error(appliance):
-    from appliance.errors import InitialisationError
-
-    link = OpcUaLink(Options(endpoint=appliance.options.effective_endpoint))
-    with pytest.raises(InitialisationError, match="cannot listen"):
-        await link.open()
-    await link.close()

@@ -22,6 +22,7 @@ from typing import Any
 from asyncua import Client, Node, ua
 from asyncua.common.ua_utils import data_type_to_variant_type
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+from asyncua.crypto.uacrypto import CertProperties
 
 from appliance.errors import ConfigError, OperationError, OperationTimeout
 from appliance.plc.feed import RequestFeed
@@ -29,7 +30,8 @@ from appliance.plc.link import REQUEST_FIELDS, RESPONSE_FIELDS, RequestBlock, Re
 from plugins.plc.opcua.address import (BLOCK_OF, FLOAT_FIELDS, RESPONSE_WRITE_ORDER, from_value, parse_node_id,
                                        request_from_values, same_block, same_value, to_variant)
 from plugins.plc.opcua.options import Options
-from plugins.plc.opcua.security import MODES, application_uri, private_key_bytes, read_password, trust_list
+from plugins.plc.opcua.security import (MODES, TrustList, application_uri, key_format, private_key_bytes,
+                                        read_password, trust_list)
 
 _log = logging.getLogger(__name__)
 
@@ -47,7 +49,7 @@ def connect_url(endpoint: str) -> str:
     return endpoint.replace("://0.0.0.0", "://127.0.0.1", 1)
 
 
-async def new_client(options: Options, *, name: str) -> Client:
+async def new_client(options: Options, *, name: str, trust: TrustList | None = None) -> Client:
     """An asyncua Client with security, login and trust list of ``options`` (not yet connected)."""
     timeout_s = options.io_timeout_ms / 1000
     client = Client(connect_url(options.effective_endpoint), timeout=timeout_s,
@@ -60,11 +62,13 @@ async def new_client(options: Options, *, name: str) -> Client:
         client.set_user(options.username)
         client.set_password(read_password(options) or "")
     if options.security_mode != "None":
-        trust = trust_list(options, "server")
-        client.certificate_validator = trust
+        client.certificate_validator = trust if trust is not None else trust_list(options, "server")
+        key = private_key_bytes(options)
+        assert key is not None  # the options pair certificate and key
         await asyncio.wait_for(client.set_security(
             SecurityPolicyBasic256Sha256, certificate=str(options.certificate),
-            private_key=private_key_bytes(options), mode=MODES[options.security_mode]), timeout_s * 2)
+            private_key=CertProperties(key, extension=key_format(key)), mode=MODES[options.security_mode]),
+            timeout_s * 2)
     return client
 
 
@@ -98,6 +102,8 @@ class ClientRole:
         self._attempted = asyncio.Event()
         self._up = asyncio.Event()
         self._fault: str | None = None
+        self._closing = False
+        self._trust: TrustList | None = None  # kept across attempts: a refusal is logged once
         self._lost_reason = ""
         self._by_node: dict[ua.NodeId, str] = {}
         self._response_nodes: dict[str, ua.NodeId] = {}
@@ -129,13 +135,17 @@ class ClientRole:
 
     async def close(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
+        if task is None:
+            return
+        self._closing = True
+        # asyncua swallows CancelledError in parts of its teardown, so one cancel may be
+        # lost; the loop also stops at its next turn because of _closing.
+        while not task.done():
             task.cancel()
-            try:
-                await task
-            except asyncio.CancelledError:
-                if asyncio.current_task().cancelling():  # type: ignore[union-attr]
-                    raise
+            await asyncio.wait({task}, timeout=1.0)
+        if not task.cancelled() and task.exception() is not None:
+            _log.debug("OPC UA supervisor ended with %r", task.exception())
+        self._closing = False
 
     @property
     def connected(self) -> bool:
@@ -152,11 +162,13 @@ class ClientRole:
     async def _supervise(self) -> None:
         delay = self.options.reconnect_initial_ms / 1000
         timeout_s = self.options.io_timeout_ms / 1000
-        while True:
+        while not self._closing:
             client: Client | None = None
             try:
                 self._lost.clear()
-                client = await new_client(self.options, name="carrier-appliance")
+                if self._trust is None and self.options.trust_dir is not None:
+                    self._trust = trust_list(self.options, "server")
+                client = await new_client(self.options, name="carrier-appliance", trust=self._trust)
                 client.connection_lost_callback = self._on_connection_lost
                 await asyncio.wait_for(client.connect(), timeout_s * 2)
                 await self._prepare(client)

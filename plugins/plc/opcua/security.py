@@ -63,6 +63,11 @@ def private_key_bytes(options: Options) -> bytes | None:
         raise ConfigError(f"private key {path}: {exc.strerror or exc}") from exc
 
 
+def key_format(data: bytes) -> str:
+    """asyncua takes key bytes as DER unless told otherwise."""
+    return "pem" if data.lstrip().startswith(b"-----BEGIN") else "der"
+
+
 def load_certificate_file(path: Path) -> x509.Certificate:
     try:
         data = Path(path).read_bytes()
@@ -109,6 +114,7 @@ class TrustList:
         self.trust_dir = Path(trust_dir)
         self.rejected_dir = Path(rejected_dir)
         self.expect_peer = expect_peer  # "client" or "server", for log lines
+        self._reported: set[bytes] = set()  # refusals logged once, quietly while they repeat
 
     def _trusted_certificates(self) -> list[x509.Certificate]:
         certs = []
@@ -158,7 +164,10 @@ class TrustList:
 
     def _refuse(self, cert: x509.Certificate, app: ua.ApplicationDescription, code: int, why: str) -> None:
         saved = self.keep_rejected(cert)
-        _log.warning("refused the %s certificate of %r (%s): %s; kept as %s - move it to %s to trust it",
+        fingerprint = cert.fingerprint(hashes.SHA256())
+        log = _log.debug if fingerprint in self._reported else _log.warning
+        self._reported.add(fingerprint)
+        log("refused the %s certificate of %r (%s): %s; kept as %s - move it to %s to trust it",
                      self.expect_peer, app.ApplicationUri, _subject(cert), why, saved, self.trust_dir)
         raise ServiceError(code)
 

@@ -18,14 +18,14 @@ from asyncua import Server, ua
 from asyncua.common.callback import CallbackType
 
 from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
-from appliance.errors import InitialisationError, OperationError
+from appliance.errors import ConfigError, InitialisationError, OperationError
 from appliance.plc.feed import RequestFeed
 from appliance.plc.link import DetectHandler, RequestBlock, ResponseBlock
 from plugins.plc.opcua.address import (FIELD_TYPES, RESPONSE_WRITE_ORDER, build_address_space, from_value,
                                        request_from_values, same_block, same_value, to_variant)
 from plugins.plc.opcua.options import Options
-from plugins.plc.opcua.security import (LoginPolicy, application_uri, private_key_bytes, read_password,
-                                        trust_list)
+from plugins.plc.opcua.security import (LoginPolicy, application_uri, key_format, private_key_bytes,
+                                        read_password, trust_list)
 
 _log = logging.getLogger(__name__)
 
@@ -46,7 +46,12 @@ async def new_server(options: Options, server_name: str, endpoint: str | None = 
     policies = [ua.SecurityPolicyType.NoSecurity] if options.allow_unencrypted else []
     if options.certificate is not None:
         await server.load_certificate(str(options.certificate))
-        await server.load_private_key(private_key_bytes(options))
+        key = private_key_bytes(options)
+        assert key is not None  # the options pair certificate and key
+        try:
+            await server.load_private_key(key, format=key_format(key))
+        except ValueError as exc:
+            raise ConfigError(f"the private key is not an unencrypted PEM or DER key: {exc}") from exc
         if options.security_mode != "SignAndEncrypt":
             policies.append(ua.SecurityPolicyType.Basic256Sha256_Sign)
         policies.append(ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt)
