@@ -25,6 +25,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -54,6 +55,9 @@ PIPELINE_FAILURES_DOWN = 3
 PIPELINE_PROBE_INTERVAL_S = 2.0
 WARMUP_RUNS = 3
 STATUS_SUMMARY_INTERVAL_S = 60.0
+# The GIL is handed between threads every 5 ms by default; a frame that arrives while another thread
+# (a camera decoder, the image writer) runs Python would wait up to that long for the pipeline thread.
+GIL_SWITCH_INTERVAL_S = 0.001
 
 # (request, result, frame or None, arrived_s) after every result, for the demo, bench and tests.
 ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None, float], None]
@@ -140,6 +144,8 @@ class Service:
         self.state = "starting"
         self.notifier.status("starting: opening the PLC link")
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ThreadPoolExecutor-pipeline")
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, GIL_SWITCH_INTERVAL_S))
         try:
             async with contextlib.AsyncExitStack() as stack:
                 try:
@@ -178,6 +184,7 @@ class Service:
         except BaseExceptionGroup as group:
             raise _first_error(group) from group
         finally:
+            sys.setswitchinterval(switch_interval)
             self._executor.shutdown(wait=True, cancel_futures=True)
             self.notifier.close()
             self.state = "stopped"
