@@ -40,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the study's regression variant to compare with, or 'none'")
     p.add_argument("--limit", type=int, help="evaluate at most this many frames")
     p.add_argument("--max-passes", type=int, default=3, help="detector passes (1: first pass only)")
+    p.add_argument("--refine-passes", type=int, default=1, help="refinement passes after the first (0: none)")
     p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="also time detect() on N frames, each 20 times after warm-up (batch 1)")
@@ -52,7 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _detector(path: Path, args: argparse.Namespace):
     from plugins.detectors.onnx_landmarks import OnnxLandmarkDetector
 
-    det = OnnxLandmarkDetector({"model_path": path, "max_passes": args.max_passes, "intra_op_threads": args.threads})
+    det = OnnxLandmarkDetector({"model_path": path, "max_passes": args.max_passes, "intra_op_threads": args.threads,
+                                "refine_passes": args.refine_passes})
     det.load()
     return det
 
@@ -112,6 +114,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         for name, det in dets.items():
             result["models"][name]["bench_ms"] = _bench(det, bench_samples)
     result["machine"] = {"cpu": _cpu_name(), "threads": args.threads, "python": platform.python_version()}
+    result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
     result["command"] = "carrier-appliance " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
 
@@ -153,7 +156,7 @@ def print_report(result: dict, out=sys.stdout) -> None:
     w(f"{'group':<44}{'n':>6}{header}\n")
     first = result["models"][names[0]]["groups"]
     order = ["all"] + sorted(g for g in first if g.startswith("type ")) + sorted(g for g in first if g.startswith("depth ")) \
-        + sorted((g for g in first if g.startswith("perturbation ")), key=lambda g: (g.endswith("envelope"), g)) \
+        + M.perturbation_order(first) \
         + [g for g in first if g == ENVELOPE_GROUP]
     for g in order:
         row = f"{g:<44}{first[g]['px']['n']:>6}"

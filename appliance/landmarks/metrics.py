@@ -59,6 +59,12 @@ def perturbation_class(true: Pose, expected: Pose) -> str:
     return OUTSIDE_CLASS
 
 
+def perturbation_order(groups) -> list[str]:
+    """The perturbation groups present, smallest class first."""
+    names = [f"perturbation {n}" for _, n in PERTURBATION_CLASSES] + [f"perturbation {OUTSIDE_CLASS}"]
+    return [n for n in names if n in groups]
+
+
 def summary(values: np.ndarray) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
     if v.size == 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as _dt
 from pathlib import Path
 
+from appliance.landmarks import metrics as M
 from appliance.landmarks.model_files import expected_input_shapes, read_model_info
 
 
@@ -53,7 +54,7 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
               "|---|---|---|---|---|---|---|---|"]
     groups = m["groups"]
     order = ["all"] + sorted(g for g in groups if g.startswith("type ")) + sorted(g for g in groups if g.startswith("depth ")) \
-        + sorted(g for g in groups if g.startswith("perturbation ")) + [g for g in groups if g.startswith("whole")]
+        + M.perturbation_order(groups) + [g for g in groups if g.startswith("whole")]
     lines += [_row(g, groups[g]) for g in order]
     lines += ["", f"- mean error {a['cm']['mean']:.3f} cm / {a['px']['mean']:.3f} px; landmarks within 2 cm over the "
               f"whole envelope: {100 * m['within_2cm_envelope']:.2f} %",

@@ -34,14 +34,14 @@ log = logging.getLogger(__name__)
 
 KIND_REQUEST, KIND_RESAMPLED, KIND_TIGHT = 0, 1, 2
 MIRROR = [1, 0, 3, 2]  # TL<->TR, BR<->BL when the crop is mirrored left-right
-CACHE_FORMAT = 2
+CACHE_FORMAT = 3
 
 
 def variant_kinds(variants: int) -> list[int]:
-    """Which crop kinds a frame gets: the request's, then alternating re-sampled and tight."""
+    """Which crop kinds a frame gets: the request's, then alternating tight and re-sampled."""
     kinds = [KIND_REQUEST]
     while len(kinds) < variants:
-        kinds.append(KIND_TIGHT if len(kinds) % 2 == 0 else KIND_RESAMPLED)
+        kinds.append(KIND_TIGHT if len(kinds) % 2 == 1 else KIND_RESAMPLED)
     return kinds[:variants]
 
 
@@ -168,30 +168,48 @@ def _open_cache(d: Path) -> CropCache:
                      m["frame"].astype(np.int32), m["kind"].astype(np.int8))
 
 
-def augment(rng: np.random.Generator, colour: np.ndarray, depth_mm: np.ndarray, reference_mm: float
+def augment(rng: np.random.Generator, colour: np.ndarray, depth_mm: np.ndarray, reference_mm: np.ndarray
             ) -> tuple[np.ndarray, np.ndarray]:
-    """Photometric and depth-sensor augmentation of one raw crop (uint8 RGB, float mm)."""
+    """Photometric and depth-sensor augmentation of a batch of raw crops.
+
+    ``colour`` (B, H, W, 3) uint8 RGB, ``depth_mm`` (B, H, W) float mm, ``reference_mm`` (B,);
+    returns float32 colour in 0..255 and float32 depth in mm (0: missing)."""
+    b = colour.shape[0]
     c = colour.astype(np.float32)
-    gain = rng.uniform(0.6, 1.4) * rng.uniform(0.9, 1.1, 3)
-    c = (c - 128.0) * rng.uniform(0.7, 1.3) + 128.0
-    c = c * gain + rng.uniform(-25, 25)
-    if rng.random() < 0.5:
-        c += rng.normal(0.0, rng.uniform(1.0, 8.0), c.shape)
-    c = np.clip(c, 0, 255).astype(np.uint8)
+    contrast = rng.uniform(0.7, 1.3, (b, 1, 1, 1)).astype(np.float32)
+    gain = (rng.uniform(0.6, 1.4, (b, 1, 1, 1)) * rng.uniform(0.9, 1.1, (b, 1, 1, 3))).astype(np.float32)
+    shift = rng.uniform(-25, 25, (b, 1, 1, 1)).astype(np.float32)
+    c = ((c - 128.0) * contrast + 128.0) * gain + shift
+    h, w = c.shape[1:3]
+    bank = _noise_bank(h, w)
+    noisy = np.nonzero(rng.random(b) < 0.5)[0]
+    for i in noisy:  # unit gaussian noise drawn from a fixed bank, scaled per sample
+        c[i] += bank[rng.integers(len(bank))] * np.float32(rng.uniform(1.0, 8.0))
+    np.clip(c, 0.0, 255.0, out=c)
     d = depth_mm.astype(np.float32)
     valid = d > 0
-    if rng.random() < 0.7:  # stereo noise grows with the square of the distance
-        sigma = 0.002 * (reference_mm / 1000.0) ** 2 * 1000.0 * rng.uniform(0.5, 2.0)
-        d = np.where(valid, d + rng.normal(0.0, sigma, d.shape).astype(np.float32), 0.0)
-    if rng.random() < 0.5:  # holes: a few blocks of missing depth
-        h, w = d.shape
+    # stereo noise grows with the square of the distance
+    sigma = 2.0 * (reference_mm / 1000.0) ** 2 * rng.uniform(0.5, 2.0, b)
+    for i in np.nonzero(rng.random(b) < 0.7)[0]:
+        d[i] += bank[rng.integers(len(bank)), :, :, rng.integers(3)] * np.float32(sigma[i])
+    d *= valid
+    for i in np.nonzero(rng.random(b) < 0.5)[0]:  # holes: a few blocks of missing depth
         for _ in range(rng.integers(1, 6)):
             bh, bw = rng.integers(2, h // 6), rng.integers(2, w // 6)
             y, x = rng.integers(0, h - bh), rng.integers(0, w - bw)
-            d[y:y + bh, x:x + bw] = 0.0
-    if rng.random() < 0.3:
-        d[rng.random(d.shape) < rng.uniform(0.01, 0.1)] = 0.0
+            d[i, y:y + bh, x:x + bw] = 0.0
+    for i in np.nonzero(rng.random(b) < 0.3)[0]:  # scattered dropouts
+        d[i] *= bank[rng.integers(len(bank)), :, :, rng.integers(3)] < np.float32(rng.uniform(1.3, 2.3))
     return c, d
+
+
+_BANKS: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _noise_bank(h: int, w: int, n: int = 32) -> np.ndarray:
+    if (h, w) not in _BANKS:
+        _BANKS[(h, w)] = np.random.default_rng(12345).standard_normal((n, h, w, 3), dtype=np.float32)
+    return _BANKS[(h, w)]
 
 
 class Batches:
@@ -222,14 +240,18 @@ class Batches:
             depth = np.empty((len(sel), 2, H, W), np.float32)
             points = c.points[sel].copy()
             geometry = c.geometry[sel].copy()
-            for j, k in enumerate(sel):
-                rc, rd = c.colour[k], c.depth[k].astype(np.float32)
-                if self.augment_data:
-                    rc, rd = augment(self.rng, rc, rd, float(c.reference_mm[k]))
-                    if self.rng.random() < 0.5:
-                        rc, rd = rc[:, ::-1], rd[:, ::-1]
-                        points[j] = points[j][MIRROR]
-                        points[j, :, 0] = (W - 1) - points[j, :, 0]
-                colour[j], depth[j] = pp.normalise(np.ascontiguousarray(rc), np.ascontiguousarray(rd),
-                                                   float(c.reference_mm[k]), float(c.background_mm[k]), spec)
+            order = np.sort(sel)  # memory-mapped reads in file order
+            raw_c, raw_d = c.colour[order], c.depth[order].astype(np.float32)
+            back = np.argsort(np.argsort(sel))
+            raw_c, raw_d = raw_c[back], raw_d[back]
+            refs, bgs = c.reference_mm[sel], c.background_mm[sel]
+            if self.augment_data:
+                raw_c, raw_d = augment(self.rng, raw_c, raw_d, refs)
+                flip = self.rng.random(len(sel)) < 0.5
+                raw_c[flip] = raw_c[flip][:, :, ::-1]
+                raw_d[flip] = raw_d[flip][:, :, ::-1]
+                points[flip] = points[flip][:, MIRROR]
+                points[flip, :, 0] = (W - 1) - points[flip, :, 0]
+            for j in range(len(sel)):
+                colour[j], depth[j] = pp.normalise(raw_c[j], raw_d[j], float(refs[j]), float(bgs[j]), spec)
             yield colour, depth, geometry, points, c.kind[sel]

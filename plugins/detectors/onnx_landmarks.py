@@ -1,10 +1,10 @@
 """``onnx`` detector: the two-branch landmark network run with onnxruntime (never torch).
 
-Passes, at most ``max_passes``:
+Passes, at most ``max_passes`` in all:
 1. the envelope crop of the expected pose (the whole placement envelope plus margin);
 2. when a corner comes out near the crop border or with low confidence (the carrier lies at
    or beyond the envelope's edge), the same window again, centred on that prediction;
-3. a tight refinement crop around the prediction, which sees the face at a higher resolution.
+3. ``refine_passes`` tight refinement crops around the prediction, which see the face at a higher resolution.
 The model's json sidecar supplies the input spec, so preprocessing is exactly that of training.
 """
 
@@ -37,7 +37,8 @@ class Options(BaseModel):
     model_path: Path = Field(DEFAULT_MODEL, description="Landmark model (ONNX) with its json sidecar next to it; "
                              "default: the shipped appliance/data/models/landmarks.onnx.")
     max_passes: int = Field(3, ge=1, le=6, description="Most network passes per frame (first, re-centred, refinement).")
-    refine: bool = Field(True, description="End with a tight refinement pass around the prediction.")
+    refine_passes: int = Field(1, ge=0, le=4, description="Tight refinement passes around the prediction at the end "
+                               "(within max_passes).")
     recrop_confidence: float = Field(0.25, ge=0, le=1, description="A pass whose lowest landmark confidence is "
                                      "below this is re-run centred on its prediction.")
     border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
@@ -118,14 +119,15 @@ class OnnxLandmarkDetector(LandmarkDetector):
         uv = crop.to_image(pts)
         passes = 1
         # misplaced beyond what the window covers: look again where the corners seem to be
-        while passes < o.max_passes - (1 if o.refine else 0) and (
+        reserve = min(o.refine_passes, o.max_passes - 1)
+        while passes < o.max_passes - reserve and (
                 conf.min() < o.recrop_confidence or pp.near_border(pts, crop, o.border_fraction)):
             crop = pp.recentred_crop(crop, uv)
             inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, prior, spec)
             pts, conf = self._run(inp)
             uv = crop.to_image(pts)
             passes += 1
-        if o.refine and passes < o.max_passes:
+        for _ in range(min(o.refine_passes, o.max_passes - passes)):
             crop = pp.refine_crop(uv, spec)
             inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, uv, spec)
             pts, conf = self._run(inp)

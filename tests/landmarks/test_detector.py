@@ -67,9 +67,10 @@ def test_loader_names_a_missing_model_or_sidecar(tiny_model, tmp_path):
         OnnxLandmarkDetector({"model_path": path}).load()
 
 
-@pytest.mark.parametrize("max_passes,refine,want", [(1, True, 1), (2, True, 2), (3, False, None)])
+@pytest.mark.parametrize("max_passes,refine,want", [(1, 1, 1), (2, 1, 2), (3, 0, None), (4, 2, None)])
 def test_detect_on_a_frame_gives_image_landmarks(tiny_model, catalogue, max_passes, refine, want):
-    det = OnnxLandmarkDetector({"model_path": tiny_model[0]["onnx"], "max_passes": max_passes, "refine": refine})
+    det = OnnxLandmarkDetector({"model_path": tiny_model[0]["onnx"], "max_passes": max_passes,
+                                "refine_passes": refine})
     det.load()
     ct = catalogue.get("klt_6280") if catalogue.by_name("klt_6280") else list(catalogue)[0]
     frame, v_from_c, _ = render(ct, Pose(2100.0, 80.0, 4.0), intrinsics(), np.random.default_rng(2))
@@ -79,7 +80,7 @@ def test_detect_on_a_frame_gives_image_landmarks(tiny_model, catalogue, max_pass
     if want is not None:
         assert det.last_passes == want
     else:
-        assert 1 <= det.last_passes <= max_passes  # re-centred passes only, bounded
+        assert 1 + refine <= det.last_passes <= max_passes  # re-centred passes bounded, refinement kept
 
 
 @pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no shipped model yet")
