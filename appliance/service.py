@@ -313,11 +313,12 @@ class Service:
         fault = self.health()
         if fault is not None:
             return self._finish(request, DetectionResult(fault, detail="appliance cannot serve"), None, arrived_s)
-        new_request = request.request_id != self._last_logged_id
-        if new_request and self.request_log is not None:
+        # A camera that records (its RequestLog beside the recording) gets the requests logged too.
+        request_log = self.request_log or getattr(self.camera, "request_log", None)
+        if request_log is not None and request.request_id != self._last_logged_id:
             self._last_logged_id = request.request_id
             # The log writes and flushes a line: do it in the pipeline thread, in order, off the loop.
-            self._executor.submit(self._log_request, request, arrived_s)  # type: ignore[union-attr]
+            self._executor.submit(self._log_request, request_log, request, arrived_s)  # type: ignore[union-attr]
         try:
             frame = await self.hub.frame_after(arrived_s, self.config.timeouts.camera_frame_timeout_ms / 1000.0)
         except OperationTimeout as exc:
@@ -356,9 +357,10 @@ class Service:
     async def _in_pipeline_thread(self, fn, *args):
         return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
 
-    def _log_request(self, request: DetectionRequest, arrived_s: float) -> None:
+    @staticmethod
+    def _log_request(request_log: Any, request: DetectionRequest, arrived_s: float) -> None:
         try:
-            self.request_log.log(request, arrived_s)  # type: ignore[union-attr]
+            request_log.log(request, arrived_s)
         except Exception as exc:  # a full disk must not stop the appliance from answering
             log.warning("request log: %s", exc)
 

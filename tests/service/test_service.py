@@ -139,3 +139,16 @@ async def test_requests_are_logged_beside_a_recording_once_per_request(tmp_path,
     lines = read_request_log(tmp_path / "site.db3")
     assert [(r["request_id"], r["continuous"]) for r in lines] == [(1, False), (2, True)]
     assert lines[0]["expected"]["offset_mm"] == pytest.approx(10.0)
+
+
+async def test_a_recording_camera_gets_the_requests_logged_beside_its_recording(tmp_path, known_type):
+    from appliance.recording import RequestLog, read_request_log
+
+    camera = PatternCamera()
+    camera.request_log = RequestLog(tmp_path / "live.db3")  # as a camera that records would expose it
+    try:
+        async with running_service(camera=camera) as (service, plc, _):
+            await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+    finally:
+        camera.request_log.close()
+    assert [r["request_id"] for r in read_request_log(tmp_path / "live.db3")] == [1]
