@@ -159,7 +159,9 @@ class PoseEstimator:
         fused: Fused = fuse(line, normal, rho, fm.width_mm, view.centre,
                             est.left if good_l else None, est.right if good_r else None,
                             float(np.mean(lm_s)), s.landmark_sigma_px * mm_px / 2.0)
-        est.pose, est.sigma, est.lateral_source = fused.pose, fused.sigma, fused.source
+        k = s.uncertainty_scale
+        est.pose, est.lateral_source = fused.pose, fused.source
+        est.sigma = Pose(fused.sigma.depth_mm * k, fused.sigma.offset_mm * k, fused.sigma.yaw_deg * k)
         if not good_l or not good_r:
             est.width_mm = lm_width if not (good_l or good_r) else est.width_mm
         est.height_mm = float(0.5 * ((lm_z[0] - lm_z[3]) + (lm_z[1] - lm_z[2])))

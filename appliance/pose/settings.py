@@ -75,8 +75,13 @@ class PoseSettings(_Settings):
         description="Smallest colour step (sum of |R|,|G|,|B| differences of neighbouring pixels) accepted as the "
                     "colour edge; below it the depth edge is used.")
     edge_sigma_floor_px: float = Field(
-        0.15, ge=0, le=5, description="Uncertainty an edge keeps however many rows agree (systematic edge bias), pixels.")
+        0.35, ge=0, le=5, description="Uncertainty an edge keeps however many rows agree (systematic edge bias), pixels.")
     edge_max_rows: int = Field(40, ge=3, le=1000, description="At most this many image rows are searched per edge.")
+    uncertainty_scale: float = Field(
+        1.5, ge=1, le=10,
+        description="The reported one-sigma uncertainties are the propagated ones times this factor, for error "
+                    "sources the propagation does not see (disparity quantisation, edge blur). 1.5 makes 95 % of "
+                    "errors fall within 2 sigma on the synthetic D455 data (eval prints this check).")
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
 

@@ -1,0 +1,50 @@
+"""``carrier-appliance eval`` end to end on a tiny generated dataset."""
+
+from __future__ import annotations
+
+import json
+
+from appliance.cli import main
+from appliance.synth.generator import generate
+
+KEYS = {"split", "scene_id", "im_id", "result_code", "valid", "depth_mm", "offset_mm", "yaw_deg", "confidence",
+        "latency_ms"}
+
+
+def test_eval_runs_end_to_end_and_writes_predictions(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    assert generate(ds, 6, seed=123, split="test", resolution=(640, 480), catalogue=catalogue) == 6
+    pred = tmp_path / "pred.jsonl"
+    summary = tmp_path / "summary.json"
+    plots = tmp_path / "plots"
+    rc = main(["eval", str(ds), "--detector", "oracle:0.5", "--method", "both", "--predictions", str(pred),
+               "--json", str(summary), "--plots", str(plots)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "ORACLE LANDMARKS, not the product" in out
+    assert "study (published)" in out and "4.22 / 12.64 / 0.53" in out
+    lines = [json.loads(x) for x in pred.read_text().splitlines()]
+    assert len(lines) == 6
+    for rec in lines:
+        assert set(rec) == KEYS
+        assert isinstance(rec["valid"], bool) and isinstance(rec["result_code"], int)
+        if rec["valid"]:
+            assert rec["result_code"] == 0 and all(isinstance(rec[k], float) for k in ("depth_mm", "offset_mm", "yaw_deg"))
+        else:
+            assert rec["depth_mm"] is None and rec["confidence"] is None
+    paper = tmp_path / "pred.paper.jsonl"
+    assert len(paper.read_text().splitlines()) == 6
+    s = json.loads(summary.read_text())
+    assert set(s["methods"]) == {"ours", "paper"}
+    ours = s["methods"]["ours"]["all"]
+    assert ours["frames"] == 6 and 0.0 <= ours["false_valid_rate"] <= 1.0
+    assert {"landmarks", "pose", "validity", "total", "pose+validity"} <= set(ours["latency_ms"])
+    assert (plots / "error_vs_distance.png").stat().st_size > 1000
+    assert (plots / "error_vs_yaw.png").stat().st_size > 1000
+
+
+def test_eval_rejects_a_bad_detector_spec(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    assert main(["eval", str(ds), "--detector", "oracle:abc"]) == 2
+    assert "sigma_px" in capsys.readouterr().err
