@@ -152,3 +152,48 @@ async def test_a_recording_camera_gets_the_requests_logged_beside_its_recording(
     finally:
         camera.request_log.close()
     assert [r["request_id"] for r in read_request_log(tmp_path / "live.db3")] == [1]
+
+
+async def test_killing_and_restarting_the_plc_simulator_process_leaves_the_service_answering(known_type):
+    """`carrier-appliance plc-sim` as the PLC (a Modbus server: appliance role client), killed mid-run."""
+    import os
+    import signal
+    import sys
+
+    from appliance.loopback import free_loopback_port
+    from appliance.service import Service
+    from plugins.plc.modbus import ModbusLink
+
+    port = free_loopback_port()
+    link = ModbusLink({"role": "client", "host": "127.0.0.1", "port": port, "poll_period_ms": 5,
+                       "reconnect_min_ms": 20, "reconnect_max_ms": 200})
+    service = Service(make_config(), camera=PatternCamera(), pipeline=StandInPipeline(), link=link)
+    task = asyncio.create_task(service.run())
+    sim = [sys.executable, "-m", "appliance.cli", "plc-sim", "--protocol", "modbus", "--role", "client",
+           "--host", "127.0.0.1", "--port", str(port), "--carrier-type", str(known_type), "--expected", "1500,0,0"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    try:
+        first = await asyncio.create_subprocess_exec(*sim, "--requests", "1000", env=env,
+                                                     stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT)
+        for _ in range(500):  # mid-run: requests are being answered
+            if service.stats.requests_total >= 3:
+                break
+            await asyncio.sleep(0.02)
+        assert service.stats.requests_total >= 3
+        first.send_signal(signal.SIGKILL)
+        await first.communicate()
+        for _ in range(200):
+            if not service.link.connected:
+                break
+            await asyncio.sleep(0.02)
+        assert not service.link.connected
+        answered = service.stats.results_by_code["OK"]
+        second = await asyncio.create_subprocess_exec(*sim, "--requests", "3", env=env,
+                                                      stdout=asyncio.subprocess.PIPE,
+                                                      stderr=asyncio.subprocess.STDOUT)
+        out, _ = await asyncio.wait_for(second.communicate(), 60)
+        assert second.returncode == 0, out.decode()
+        assert service.stats.results_by_code["OK"] >= answered + 3
+    finally:
+        service.stop()
+        await asyncio.wait_for(task, 10)
