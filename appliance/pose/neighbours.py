@@ -27,8 +27,20 @@ class Neighbour:
     centre_xy: np.ndarray  # estimated origin (vehicle x, y), mm
 
 
+_LEVELS: dict[int, tuple[FaceModel, np.ndarray]] = {}
+
+
 def _solid_levels(fm: FaceModel, n: int = 3) -> np.ndarray:
-    """Heights (mm) where the face is solid across most of its width, away from the floor."""
+    """Heights (mm) where the face is solid across most of its width, away from the floor (cached)."""
+    hit = _LEVELS.get(id(fm))
+    if hit is not None and hit[0] is fm:
+        return hit[1]
+    levels = _compute_levels(fm, n)
+    _LEVELS[id(fm)] = (fm, levels)
+    return levels
+
+
+def _compute_levels(fm: FaceModel, n: int) -> np.ndarray:
     share = (fm.solid_dist_mm > 0).mean(axis=1)  # per cell row
     z = (np.arange(share.size) - 1 + 0.5) * 2.0
     ok = (z > 0.15 * fm.height_mm) & (z < 0.95 * fm.height_mm)

@@ -53,12 +53,12 @@ def solve_floor_pnp(
         r = proj[0] - target
         J = ((proj[1:4] - proj[4:7]) / (2 * np.diag(steps))[:, None]).T
         try:
-            delta = np.linalg.lstsq(J, -r, rcond=None)[0]
+            delta = np.linalg.solve(J.T @ J, -(J.T @ r))
         except np.linalg.LinAlgError:
             return None
         delta[2] = float(np.clip(delta[2], -0.3, 0.3))
         p = p + delta
-        if abs(delta[0]) < 0.05 and abs(delta[1]) < 0.05 and abs(delta[2]) < 1e-5:
+        if abs(delta[0]) < 0.2 and abs(delta[1]) < 0.2 and abs(delta[2]) < 5e-5:
             break
     r = _project(p, model_corners, intr, cam_from_vehicle).reshape(8) - target
     if not np.all(np.isfinite(r)) or p[0] <= 0:

@@ -76,7 +76,7 @@ class PoseSettings(_Settings):
                     "colour edge; below it the depth edge is used.")
     edge_sigma_floor_px: float = Field(
         0.35, ge=0, le=5, description="Uncertainty an edge keeps however many rows agree (systematic edge bias), pixels.")
-    edge_max_rows: int = Field(40, ge=3, le=1000, description="At most this many image rows are searched per edge.")
+    edge_max_rows: int = Field(24, ge=3, le=1000, description="At most this many image rows are searched per edge.")
     uncertainty_scale: float = Field(
         1.5, ge=1, le=10,
         description="The reported one-sigma uncertainties are the propagated ones times this factor, for error "
