@@ -304,14 +304,16 @@ def _drop(frame: Any) -> None:
 
 
 class _SoftwareRecorder:
-    """A software_device with a depth and a colour sensor, recorded by rs.recorder."""
+    """A software_device with one sensor streaming depth and colour, recorded by rs.recorder."""
 
     def __init__(self, rs: Any, path: Path, first: RGBDFrame, fps: int) -> None:
         self.rs, self.first = rs, first
         intr = first.intrinsics
         self.device = rs.software_device()
-        self.depth_sensor = self.device.add_sensor("Depth")
-        self.color_sensor = self.device.add_sensor("Color")
+        # One sensor with both streams: the player starts them together. With two sensors the
+        # pipeline starts one after the other and the player drops the other's first frames
+        # (measured: the first 1..8 of 12 frames lost in ~3 % of playbacks on a loaded machine).
+        self.depth_sensor = self.color_sensor = self.device.add_sensor("RGB-D")
         # librealsense depth units are metres per unit; ours are millimetres.
         self.depth_sensor.add_read_only_option(rs.option.depth_units, first.depth_scale_mm / 1000.0)
         self.depth_profile = self._stream(self.depth_sensor, rs.stream.depth, rs.format.z16, 2, 0, intr, fps)
@@ -321,12 +323,10 @@ class _SoftwareRecorder:
         identity.translation = [0.0, 0.0, 0.0]
         self.depth_profile.register_extrinsics_to(self.color_profile, identity)
         self.recorder = rs.recorder(str(path), self.device)
-        self.depth_sensor.open(self.depth_profile)
-        self.color_sensor.open(self.color_profile)
+        self.depth_sensor.open([self.depth_profile, self.color_profile])
         # The recorder taps frames on their way to the callback; a no-op callback keeps no
         # frame alive past the device (a queued frame outliving it aborts the process).
         self.depth_sensor.start(_drop)
-        self.color_sensor.start(_drop)
 
     def _stream(self, sensor: Any, kind: Any, fmt: Any, bpp: int, uid: int, intr: CameraIntrinsics, fps: int) -> Any:
         vs = self.rs.video_stream()
@@ -350,9 +350,8 @@ class _SoftwareRecorder:
             sensor.on_video_frame(f)
 
     def close(self) -> None:
-        for s in (self.depth_sensor, self.color_sensor):
-            s.stop()
-            s.close()
+        self.depth_sensor.stop()
+        self.depth_sensor.close()
         self.recorder.pause()
         # The bag is finished only when the recorder and the device it wraps are released.
         del self.recorder, self.depth_sensor, self.color_sensor, self.depth_profile, self.color_profile, self.device

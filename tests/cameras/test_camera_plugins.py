@@ -85,9 +85,8 @@ async def test_contract_open_frame_after_close_twice(kind, recording, dataset):
         await cam.frame_after(time.monotonic(), 1.0)
 
 
+@pytest.mark.parametrize("kind", ["realsense-playback", "dataset"])  # synthetic: the generator's own tests
 async def test_frames_match_what_was_written(kind, recording, dataset):
-    if kind == "synthetic":
-        pytest.skip("the generator's frames are checked in its own tests")
     cam = make_camera(kind, recording, dataset)
     samples = recording[1] if kind == "realsense-playback" else dataset[1]
     async with cam:
@@ -116,9 +115,8 @@ async def test_paced_frames_and_timeout_honoured(kind, recording, dataset):
         assert second.frame_number != first.frame_number
 
 
+@pytest.mark.parametrize("kind", ["realsense-playback", "dataset"])  # synthetic: always a next approach
 async def test_without_loop_the_sequence_ends_with_a_clear_error(kind, recording, dataset):
-    if kind == "synthetic":
-        pytest.skip("the synthetic camera always has a next approach")
     cam = make_camera(kind, recording, dataset, loop=False)
     async with cam:
         for _ in range(N):
