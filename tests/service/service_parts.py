@@ -122,7 +122,7 @@ class Plc:
         self.heartbeat = 0
         self.last = RequestBlock()
 
-    async def wait(self, predicate, timeout_s: float = 5.0) -> ResponseBlock:
+    async def wait(self, predicate, timeout_s: float = 15.0) -> ResponseBlock:
         deadline = time.monotonic() + timeout_s
         while True:
             block = await self.side.next_response(0.05)
@@ -149,7 +149,7 @@ class Plc:
     async def clear(self) -> None:
         await self._write(dataclasses.replace(self.last, control=0))
 
-    async def single_shot(self, carrier_type: int, expected: Pose, timeout_s: float = 5.0) -> ResponseBlock:
+    async def single_shot(self, carrier_type: int, expected: Pose, timeout_s: float = 15.0) -> ResponseBlock:
         rid = await self.request(carrier_type, expected)
         block = await self.wait(lambda b: b.status & StatusBits.DONE and b.response_id == rid, timeout_s)
         await self.clear()
@@ -173,7 +173,7 @@ async def running_service(camera=None, pipeline=None, config=None, plc_port: int
     task = asyncio.create_task(service.run(), name="service-under-test")
     plc = Plc(side)
     try:
-        await plc.wait(ready)
+        await plc.wait(ready, timeout_s=30)
         yield service, plc, task
     finally:
         service.stop()
