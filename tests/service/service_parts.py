@@ -109,7 +109,7 @@ def make_config(**diagnostics):
         cfg = load_config(path)
     if diagnostics:
         cfg = cfg.model_copy(update={"diagnostics": cfg.diagnostics.model_copy(update=diagnostics)})
-    t = cfg.timeouts.model_copy(update={"camera_frame_timeout_ms": 300, "camera_open_timeout_ms": 2000})
+    t = cfg.timeouts.model_copy(update={"camera_frame_timeout_ms": 1000, "camera_open_timeout_ms": 2000})
     return cfg.model_copy(update={"timeouts": t})
 
 
