@@ -126,6 +126,7 @@ class Service:
                                      metrics_enabled=diag.prometheus.enabled, images=self.images)
         self.state = "created"
         self._model_ready = False
+        self._warmed = False
         self._pipeline_failures = 0
         self._pipeline_down = False
         self._executor: ThreadPoolExecutor | None = None
@@ -210,8 +211,8 @@ class Service:
             await self._warm_up()
         else:
             # Still serve: the PLC gets CAMERA_FAULT with READY clear, and READY comes with the camera.
-            log.error("camera %s gave no frame within %d ms: serving with READY clear until it streams "
-                      "(the model is warmed on its first frame)", self.camera.key, t.camera_open_timeout_ms)
+            log.error("camera %s gave no frame within %d ms: serving with READY clear until it streams",
+                      self.camera.key, t.camera_open_timeout_ms)
         self._model_ready = True
         self.state = "ready" if self.health() is None else "degraded"
         text = self._status_text()
@@ -238,6 +239,7 @@ class Service:
                                       f"(timeouts.model_warmup_timeout_ms)") from None
         except Exception as exc:
             raise InitialisationError(f"the pipeline fails on a camera frame: {type(exc).__name__}: {exc}") from exc
+        self._warmed = True
         log.info("pipeline warmed up: %d runs in %.0f ms", WARMUP_RUNS, (time.monotonic() - started) * 1000)
 
     async def _close_pipeline(self) -> None:
@@ -256,9 +258,16 @@ class Service:
         last_ping = time.monotonic()
         last_summary = time.monotonic()
         last_state = self.state
+        stuck_logged = False
         while True:
             await asyncio.sleep(tick)
             now = time.monotonic()
+            if not self._warmed and self.hub.streaming:  # the camera came after start-up
+                try:
+                    await self._warm_up()
+                except InitialisationError as exc:
+                    log.error("%s", exc)
+                    self._warmed = True  # requests will show the problem; do not retry every second
             state = "ready" if self.health() is None else ("pipeline fault" if self._pipeline_down
                                                            else "camera fault")
             if state != last_state:
@@ -276,8 +285,10 @@ class Service:
                 if hb != last_hb:
                     self.notifier.watchdog()
                     last_ping = now
-                elif now - last_ping < interval * 2:
+                    stuck_logged = False
+                elif not stuck_logged:
                     log.error("PLC exchange heartbeat stuck at %d: not feeding the systemd watchdog", hb)
+                    stuck_logged = True
                 last_hb = hb
 
     async def _probe_pipeline(self) -> None:

@@ -197,3 +197,35 @@ async def test_killing_and_restarting_the_plc_simulator_process_leaves_the_servi
     finally:
         service.stop()
         await asyncio.wait_for(task, 10)
+
+
+async def test_systemd_gets_ready_status_watchdog_and_stopping(known_type):
+    import socket
+    import uuid
+
+    from appliance.systemd_notify import SystemdNotifier, socket_address
+
+    address = f"@carrier-appliance-test-{uuid.uuid4().hex}"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(socket_address(address))
+    sock.setblocking(False)
+    notifier = SystemdNotifier(environ={"NOTIFY_SOCKET": address, "WATCHDOG_USEC": "400000"})
+    loop = asyncio.get_running_loop()
+
+    async def next_with(key: str) -> dict[str, str]:
+        while True:
+            data = await asyncio.wait_for(loop.sock_recv(sock, 4096), 15)
+            msg = dict(line.split("=", 1) for line in data.decode().split("\n"))
+            if key in msg:
+                return msg
+
+    try:
+        async with running_service(notifier=notifier) as (service, plc, task):
+            ready = await next_with("READY")
+            assert ready["STATUS"].startswith("ready: PLC modbus connected, camera pattern streaming")
+            for _ in range(2):  # fed every 0.2 s while the PLC loop runs
+                assert (await next_with("WATCHDOG"))["WATCHDOG"] == "1"
+            service.stop()
+            assert (await next_with("STOPPING"))["STOPPING"] == "1"
+    finally:
+        sock.close()
