@@ -120,14 +120,17 @@ def _pct(values: list[float]) -> str:
     return " ".join(f"{v:6.1f}" for v in (*np.percentile(a, (50, 90, 99)), a.max()))
 
 
-def _expected(service, camera) -> tuple[int, Pose]:
+def _expected(service, camera, *, true_pose: bool = False) -> tuple[int, Pose]:
+    """The request of the frame on screen (the recording's ground truth: a rough, perturbed expected pose),
+    or with ``true_pose`` the carrier's true pose in that frame."""
     frame = service.hub.latest
     gt = camera.ground_truth_for(frame.frame_number) if frame is not None and hasattr(camera, "ground_truth_for") \
         else None
     if gt is not None and gt.request is not None:
         carrier = service.catalogue.by_name(gt.request.carrier_type)
-        if carrier is not None:
-            return carrier.code, gt.request.expected
+        pose = gt.true_pose() if true_pose else gt.request.expected
+        if carrier is not None and pose is not None:
+            return carrier.code, pose
     return next(iter(service.catalogue)).code, Pose(2000.0, 0.0, 0.0)
 
 
@@ -193,7 +196,9 @@ async def _single(args, service, side, obs: Observed) -> int:
 
 async def _continuous(args, service, side, obs: Observed) -> int:
     every = args.report_every_s or max(args.duration_s / 10.0, 1.0)
-    code, expected = _expected(service, service.camera)
+    # The vehicle creeps 200 mm and the recording loops: ask for where the carrier is at the start,
+    # so the results stay within the envelope (the pipeline does the same work for refused ones).
+    code, expected = _expected(service, service.camera, true_pose=True)
     rid = 1
     hb = 0
 
