@@ -20,8 +20,20 @@ from plugins.plc.opcua.registers import register_map
 from plugins.plc.opcua.sides import OpcUaClientSide, OpcUaServerSide, plc_side
 
 KEY = "opcua"
+LOCATION_HEADING = "NodeId"
+# bench-plc checks request-to-DONE p99 against this (subscription-driven, both roles).
+BENCH_TARGET_MS = 20.0
 
-__all__ = ["KEY", "OpcUaClientSide", "OpcUaLink", "OpcUaServerSide", "Options", "plc_side", "register_map"]
+
+def loopback_options(port: int) -> dict[str, object]:
+    """Option keys that put both ends on 127.0.0.1:``port`` (bench-plc, tests)."""
+    return {"endpoint": f"opc.tcp://127.0.0.1:{port}/carrier-appliance"}
+
+
+def bench_target_ms(options: Options) -> float:
+    return BENCH_TARGET_MS
+
+__all__ = ["KEY", "LOCATION_HEADING", "bench_target_ms", "loopback_options", "OpcUaClientSide", "OpcUaLink", "OpcUaServerSide", "Options", "plc_side", "register_map"]
 
 
 class OpcUaLink(PlcLink):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from asyncua import Server, ua
 
-from appliance.plc.link import REQUEST_FIELDS, RESPONSE_FIELDS, RequestBlock, ResponseBlock
+from appliance.plc.link import REQUEST_FIELDS, RESPONSE_FIELDS, RequestBlock, ResponseBlock, StatusBits
 
 FLOAT_FIELDS = frozenset({"expected_depth", "expected_offset", "expected_yaw", "depth", "offset", "yaw", "confidence"})
 FIELD_TYPES: dict[str, ua.VariantType] = {
@@ -20,10 +20,28 @@ FIELD_TYPES: dict[str, ua.VariantType] = {
     for name in REQUEST_FIELDS + RESPONSE_FIELDS
 }
 BLOCK_OF: dict[str, str] = {**{n: "Request" for n in REQUEST_FIELDS}, **{n: "Response" for n in RESPONSE_FIELDS}}
-# Written last, in this order: values first, then result_seq, then status (DONE) - the
-# PLC never sees DONE or a new result_seq before the values they cover.
-RESPONSE_WRITE_ORDER = tuple(n for n in RESPONSE_FIELDS if n not in ("result_seq", "status")) + (
-    "result_seq", "status")
+_VALUE_FIELDS = tuple(n for n in RESPONSE_FIELDS if n not in ("result_seq", "status"))
+_RELEASING = StatusBits.DONE | StatusBits.VALID
+
+
+def response_write_groups(previous: ResponseBlock | None, block: ResponseBlock) -> list[list[str]]:
+    """The changed response fields in the order a PLC reading in between may see them.
+
+    ``result_seq`` always follows the values it covers. ``status`` follows them when it
+    sets DONE or VALID (never DONE/VALID before the values) and precedes them when it
+    clears DONE or VALID (a new request: VALID is gone before the values turn NaN).
+    Three groups: status when releasing, the values, then result_seq (and status).
+    """
+    def changed(name: str) -> bool:
+        return previous is None or not same_value(getattr(block, name), getattr(previous, name))
+
+    status_first = previous is not None and bool(previous.status & ~block.status & _RELEASING)
+    status = ["status"] if changed("status") else []
+    seq = ["result_seq"] if changed("result_seq") else []
+    return [status if status_first else [], [n for n in _VALUE_FIELDS if changed(n)],
+            seq + ([] if status_first else status)]
+
+
 # The PLC writes data and request_id first and control last.
 REQUEST_WRITE_ORDER = tuple(n for n in REQUEST_FIELDS if n != "control") + ("control",)
 

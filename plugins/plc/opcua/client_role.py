@@ -9,7 +9,8 @@ Requests arrive through the subscription only (no polling). The notifications of
 one publish are applied together and give one snapshot, so a PLC that writes the
 block in one call is never seen half-written. Responses are written value only
 (no status, no timestamps: S7-1500 refuses those) in each node's own data type,
-values first and ``result_seq``/``status`` in a second call after them.
+in one Write call ordered so that ``status`` and ``result_seq`` come after the values
+when they announce them (or, with ``split_response_write``, in separate calls).
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from asyncua.crypto.uacrypto import CertProperties
 from appliance.errors import ConfigError, OperationError, OperationTimeout
 from appliance.plc.feed import RequestFeed
 from appliance.plc.link import REQUEST_FIELDS, RESPONSE_FIELDS, RequestBlock, ResponseBlock
-from plugins.plc.opcua.address import (BLOCK_OF, FLOAT_FIELDS, RESPONSE_WRITE_ORDER, from_value, parse_node_id,
-                                       request_from_values, same_block, same_value, to_variant)
+from plugins.plc.opcua.address import (BLOCK_OF, FLOAT_FIELDS, from_value, parse_node_id, request_from_values,
+                                       response_write_groups, same_block, to_variant)
 from plugins.plc.opcua.options import Options
 from plugins.plc.opcua.security import (MODES, TrustList, application_uri, key_format, private_key_bytes,
                                         read_password, trust_list)
@@ -37,7 +38,6 @@ _log = logging.getLogger(__name__)
 
 PRODUCT_URI = "urn:carrier-appliance:product"
 _PENDING_MAX = 256
-_GATE = ("result_seq", "status")  # written after the values they cover
 
 
 class ConnectError(Exception):
@@ -203,9 +203,12 @@ class ClientRole:
             delay = min(delay * 2, self.options.reconnect_max_ms / 1000)
 
     def _note_fault(self, text: str) -> None:
-        if text != self._fault:
+        # Once when the fault starts; a changed reason while it lasts only at INFO.
+        if self._fault is None:
             _log.warning("OPC UA: PLC at %s not usable: %s; retrying with backoff up to %.1f s",
                          connect_url(self.options.effective_endpoint), text, self.options.reconnect_max_ms / 1000)
+        elif text != self._fault:
+            _log.info("OPC UA: PLC at %s still not usable: %s", connect_url(self.options.effective_endpoint), text)
         self._fault = text
 
     async def _on_connection_lost(self, exc: Exception) -> None:
@@ -272,9 +275,12 @@ class ClientRole:
         timeout_s = self.options.io_timeout_ms / 1000
         interval = self.options.publishing_interval_ms
         keepalive = max(1, math.ceil(self.options.keepalive_ms / max(interval, 1.0)))
+        # The PLC drops a subscription that gets no publish request for lifetime cycles; allow a
+        # busy appliance half a minute before that happens.
+        lifetime = max(3 * keepalive, math.ceil(30000 / max(interval, 1.0)))
         params = ua.CreateSubscriptionParameters(
             RequestedPublishingInterval=interval, RequestedMaxKeepAliveCount=keepalive,
-            RequestedLifetimeCount=keepalive * 10, MaxNotificationsPerPublish=0, PublishingEnabled=True, Priority=0)
+            RequestedLifetimeCount=lifetime, MaxNotificationsPerPublish=0, PublishingEnabled=True, Priority=0)
         subscription = await asyncio.wait_for(client.create_subscription(params, self), timeout_s)
         handles = await asyncio.wait_for(subscription.subscribe_data_change(
             [client.get_node(n) for n in nodes], queuesize=self.options.queue_size,
@@ -366,14 +372,11 @@ class ClientRole:
                 raise OperationError(f"OPC UA: response write failed: {describe(exc)}") from exc
 
     async def _write(self, client: Client, block: ResponseBlock) -> None:
-        previous = self._written
-        changed = [n for n in RESPONSE_WRITE_ORDER
-                   if previous is None or not same_value(getattr(block, n), getattr(previous, n))]
-        values = [n for n in changed if n not in _GATE]
-        gate = [n for n in changed if n in _GATE]
-        for names in (values, gate):
-            if names:
-                await self._write_values(client, block, names)
+        groups = [g for g in response_write_groups(self._written, block) if g]
+        if not self.options.split_response_write:
+            groups = [[name for group in groups for name in group]] if groups else []
+        for names in groups:
+            await self._write_values(client, block, names)
         self._written = block
 
     async def _write_values(self, client: Client, block: ResponseBlock, names: list[str]) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Literal
+from urllib.parse import urlsplit, urlunsplit
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -38,6 +39,9 @@ class Options(BaseModel):
     endpoint: str | None = Field(
         None, description="server role: the URL to listen on (default opc.tcp://0.0.0.0:4840/carrier-appliance); "
         "client role: the PLC's server URL (default opc.tcp://127.0.0.1:4840, the PLC simulator)")
+    host: str | None = Field(None, description="replaces the host of endpoint (what --host of the PLC commands sets)")
+    port: int | None = Field(None, ge=0, le=65535, description="replaces the port of endpoint (what --port of the "
+                             "PLC commands sets); 0 picks a free one for a serving end")
     namespace_uri: str = Field(DEFAULT_NAMESPACE_URI, description="namespace URI of the CarrierDetection variables")
     application_uri: str | None = Field(
         None, description="this application's URI; default: the URI in the certificate's subjectAltName, "
@@ -90,6 +94,10 @@ class Options(BaseModel):
     queue_size: int = Field(
         16, ge=1, le=1000, description="client role: monitored-item queue per request variable, so quick PLC "
         "transitions between two publishes are not lost")
+    split_response_write: bool = Field(
+        False, description="client role: write the response in up to three Write calls (status when it clears "
+        "DONE/VALID, the values, then result_seq and status) instead of one ordered call; for PLC servers "
+        "that do not apply a multi-node write as a whole")
     keepalive_ms: int = Field(500, ge=50, le=60000, description="client role: keep-alive period of the "
                               "subscription when nothing changes")
     reconnect_initial_ms: int = Field(200, ge=10, le=60000, description="client role: first reconnect delay")
@@ -161,9 +169,15 @@ class Options(BaseModel):
     # -- derived values -------------------------------------------------------------------------
     @property
     def effective_endpoint(self) -> str:
-        if self.endpoint is not None:
-            return self.endpoint
-        return DEFAULT_SERVER_ENDPOINT if self.role == "server" else DEFAULT_CLIENT_ENDPOINT
+        url = self.endpoint or (DEFAULT_SERVER_ENDPOINT if self.role == "server" else DEFAULT_CLIENT_ENDPOINT)
+        if self.host is None and self.port is None:
+            return url
+        parts = urlsplit(url)
+        host = self.host or parts.hostname or "127.0.0.1"
+        if ":" in host and not host.startswith("["):
+            host = f"[{host}]"
+        port = self.port if self.port is not None else (parts.port or 4840)
+        return urlunsplit(parts._replace(netloc=f"{host}:{port}"))
 
     def node_id_for(self, block: str, field: str) -> str:
         """The configured NodeId text of one field (client role; the server role uses the default layout)."""

@@ -21,8 +21,8 @@ from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
 from appliance.errors import ConfigError, InitialisationError, OperationError
 from appliance.plc.feed import RequestFeed
 from appliance.plc.link import DetectHandler, RequestBlock, ResponseBlock
-from plugins.plc.opcua.address import (FIELD_TYPES, RESPONSE_WRITE_ORDER, build_address_space, from_value,
-                                       request_from_values, same_block, same_value, to_variant)
+from plugins.plc.opcua.address import (FIELD_TYPES, build_address_space, from_value, response_write_groups,
+                                       request_from_values, same_block, to_variant)
 from plugins.plc.opcua.options import Options
 from plugins.plc.opcua.security import (LoginPolicy, application_uri, key_format, private_key_bytes,
                                         read_password, trust_list)
@@ -203,8 +203,7 @@ class ServerRole:
         previous = self._written
         try:
             variants = [(name, to_variant(name, getattr(block, name), FIELD_TYPES[name]))
-                        for name in RESPONSE_WRITE_ORDER
-                        if previous is None or not same_value(getattr(block, name), getattr(previous, name))]
+                        for group in response_write_groups(previous, block) for name in group]
         except (ValueError, TypeError) as exc:
             raise OperationError(f"response not written: {exc}") from exc
         for name, variant in variants:

@@ -78,8 +78,8 @@ class OpcUaClientSide(PlcSide):
         self._detect = (ua.NodeId("CarrierDetection", ns), ua.NodeId("CarrierDetection.Detect", ns))
         try:
             params = ua.CreateSubscriptionParameters(
-                RequestedPublishingInterval=SIDE_PUBLISHING_MS, RequestedMaxKeepAliveCount=100,
-                RequestedLifetimeCount=1000, MaxNotificationsPerPublish=0, PublishingEnabled=True, Priority=0)
+                RequestedPublishingInterval=SIDE_PUBLISHING_MS, RequestedMaxKeepAliveCount=250,
+                RequestedLifetimeCount=30000, MaxNotificationsPerPublish=0, PublishingEnabled=True, Priority=0)
             timeout_s = self.options.io_timeout_ms / 1000
             sub = await asyncio.wait_for(client.create_subscription(params, self), timeout_s)
             await asyncio.wait_for(sub.subscribe_data_change(
