@@ -147,7 +147,8 @@ def _fmt(st: dict) -> str:
     return f"{st['mean']:6.2f} {st['median']:6.2f} {st['p95']:6.2f}"
 
 
-def print_report(result: dict, out=sys.stdout) -> None:
+def print_report(result: dict, out=None) -> None:
+    out = out if out is not None else sys.stdout
     names = list(result["models"])
     w = out.write
     w(f"landmark error on {result['dataset']} split {result['split']}: {result['frames']} frames "

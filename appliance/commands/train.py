@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
         data = args.out / "data"
         types = args.types or catalogue.names()
-        for split, n, seed in (("train", args.generate, args.seed), ("val", max(args.generate // 10, 50), args.seed + 1)):
+        for split, n, seed in (("train", args.generate, args.seed),
+                               ("val", max(args.generate // 10, min(args.generate, 50)), args.seed + 1)):
             t0 = time.monotonic()
             log.info("generating %d %s frames (seed %d, types %s) into %s", n, split, seed, ", ".join(types), data)
             generate(data, n, seed, split, types, catalogue=catalogue)

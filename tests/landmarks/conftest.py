@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from appliance.catalogue import load_catalogue
@@ -23,12 +25,15 @@ def tiny_dataset(tmp_path_factory, catalogue):
 
 
 @pytest.fixture(scope="session")
-def tiny_model(tmp_path_factory, tiny_dataset, catalogue):
-    """(result of training, run folder): 2 epochs of a small heatmap network, exported and checked."""
+def tiny_model(tmp_path_factory):
+    """(result, run folder): the one-command path, ``train --generate``: a few synthetic frames
+    from the generator, 2 epochs of a small heatmap network, exported and checked."""
     pytest.importorskip("torch")
-    from appliance.training.loop import TrainConfig, train
+    from appliance.cli import main
 
     out = tmp_path_factory.mktemp("run")
-    cfg = TrainConfig(train=[(str(tiny_dataset), "train")], val=[(str(tiny_dataset), "val")], out_dir=str(out),
-                      channels=8, epochs=2, batch_size=8, variants=2, seed=3, threads=2)
-    return train(cfg, catalogue), out
+    rc = main(["train", "--generate", "8", "--seed", "77", "--out", str(out), "--channels", "8", "--epochs", "2",
+               "--batch-size", "8", "--variants", "2"])
+    assert rc == 0
+    result = json.loads((out / "landmarks.json").read_text())
+    return {"onnx": str(out / "landmarks.onnx"), "sha256": result["sha256"], "training": result["training"]}, out

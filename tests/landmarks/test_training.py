@@ -23,6 +23,9 @@ def test_tiny_run_exports_an_equivalent_onnx_model(tiny_model):
     info = read_model_info(onnx_path)
     assert info.sha256 == result["sha256"]
     assert info.network["head"] == "heatmap"
+    assert info.training["generated_train"] == {"frames": 8, "seed": 77, "types": info.training["generated_train"]["types"],
+                                                "seconds": info.training["generated_train"]["seconds"]}
+    assert info.training["frames"] >= 1
     eq = result["training"]["equivalence"]
     assert eq["max_point_diff_px"] <= 1e-3 and eq["crops"] > 0
     assert (out / "landmarks_loss.png").stat().st_size > 1000
@@ -30,10 +33,11 @@ def test_tiny_run_exports_an_equivalent_onnx_model(tiny_model):
     assert len(json.loads((out / "history.json").read_text())) == 2
 
 
-def test_resume_continues_after_the_last_epoch(tiny_model, tiny_dataset, catalogue, tmp_path):
+def test_resume_continues_after_the_last_epoch(tiny_model, catalogue, tmp_path):
     _, out = tiny_model
-    cfg = TrainConfig(train=[(str(tiny_dataset), "train")], val=[(str(tiny_dataset), "val")], out_dir=str(out),
-                      channels=8, epochs=3, batch_size=8, variants=2, seed=3, threads=2, resume=True,
+    data = str(out / "data")
+    cfg = TrainConfig(train=[(data, "train")], val=[(data, "val")], out_dir=str(out), seed=77,
+                      channels=8, epochs=3, batch_size=8, variants=2, threads=2, resume=True,
                       model_name="resumed")
     result = train(cfg, catalogue)
     assert [h["epoch"] for h in result["history"]] == [1, 2, 3]
