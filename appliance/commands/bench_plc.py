@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import socket
 import time
 from dataclasses import dataclass
@@ -75,6 +76,7 @@ class BenchResult:
     target_ms: float | None
     wall_s: float
     heartbeat_per_s: float
+    load_avg: tuple[float, float] = (math.nan, math.nan)  # 1-min load average at start and end
 
     @property
     def p99(self) -> float:
@@ -85,6 +87,12 @@ class BenchResult:
         ok = not (self.missed or self.duplicated or self.mismatched or self.violations)
         return ok and (self.target_ms is None or self.p99 <= self.target_ms)
 
+    def _over_target(self) -> str:
+        if self.target_ms is None or not self.latencies_ms:
+            return "-"
+        over = sum(1 for v in self.latencies_ms if v > self.target_ms)
+        return f"{over} of {len(self.latencies_ms)} ({100.0 * over / len(self.latencies_ms):.2f} %)"
+
     def lines(self) -> list[str]:
         lat = self.latencies_ms
         target = "no target" if self.target_ms is None else f"target p99 <= {self.target_ms:g} ms"
@@ -94,7 +102,9 @@ class BenchResult:
             f"{self.mismatched} mismatched, {len(self.violations)} other rule violations",
             f"  request->DONE ms: p50 {percentile(lat, 50):.2f}  p90 {percentile(lat, 90):.2f}  "
             f"p99 {percentile(lat, 99):.2f}  max {max(lat, default=math.nan):.2f}  ({target})",
-            f"  appliance heartbeat {self.heartbeat_per_s:.1f}/s (expected 10)",
+            f"  over target: {self._over_target()}; appliance heartbeat {self.heartbeat_per_s:.1f}/s "
+            f"(expected 10); load average {self.load_avg[0]:.2f} -> {self.load_avg[1]:.2f} "
+            f"on {os.cpu_count()} CPUs",
             f"  {'PASS' if self.passed else 'FAIL'}",
         ]
         out += [f"  violation: {v}" for v in self.violations[:10]]
@@ -121,10 +131,12 @@ async def bench_one(protocol: ProtocolPlugin, role: str, requests: int, override
         if await sim.wait_alive(5.0) is None:
             raise RuntimeError("the appliance heartbeat never moved")
         hb_rate = await measure_heartbeat(side, 0.5)
+        load0 = os.getloadavg()[0]
         t0 = time.perf_counter()
         for i in range(requests):
             await sim.request(SimRequest(1, poses[i % len(poses)]))
         wall = time.perf_counter() - t0
+        load1 = os.getloadavg()[0]
         seq_seen = exchange.handshake.response.result_seq
     finally:
         exchange.stop()
@@ -133,13 +145,15 @@ async def bench_one(protocol: ProtocolPlugin, role: str, requests: int, override
         await link.close()
     report = sim.report
     mismatched = sum(1 for v in report.violations if "MISMATCH" in v)
-    # Every answer adds 1 to result_seq: more results than requests are duplicates.
-    duplicated = max(0, ((seq_seen - requests) & 0xFFFF) if requests < 0x10000 else 0)
+    # Every answer adds 1 to result_seq: more results than requests are duplicates
+    # (fewer are missed answers, counted by the simulator).
+    extra = (seq_seen - requests) & 0xFFFF
+    duplicated = extra if extra < 0x8000 else 0
     duplicated += sum(1 for v in report.violations if "result_seq went" in v)
     others = [v for v in report.violations if "MISMATCH" not in v and "result_seq went" not in v]
     return BenchResult(protocol.name, role, requests, report.missed, duplicated, mismatched, others,
                        sorted(r.latency_ms for r in report.results if r.answered),
-                       protocol.bench_target_ms(options), wall, hb_rate)
+                       protocol.bench_target_ms(options), wall, hb_rate, (load0, load1))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -104,7 +104,9 @@ class PlcExchange:
         if self._running:
             raise RuntimeError("PlcExchange.run() is already running")
         self._running = True
-        self.handshake = Handshake(self.settings, self._known, now=self._clock())
+        now = self._clock()
+        self.handshake = Handshake(self.settings, self._known, now=now)
+        self.handshake.set_link(False, now)  # until the first request block arrives
         self._link_up = False
         self.link.set_detect_handler(self.detect_call)
         try:

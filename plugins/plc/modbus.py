@@ -116,6 +116,7 @@ class ModbusLink(PlcLink):
         self._supervisor: asyncio.Task[None] | None = None
         self._connected = False
         self._last_regs: tuple[int, ...] | None = None
+        self._poll_started = 0.0
         self.reconnects = 0
 
     @property
@@ -250,7 +251,7 @@ class ModbusLink(PlcLink):
 
     def _poll_delay(self) -> float:
         # Fixed period from the start of the last read, not a fixed gap after it.
-        elapsed = asyncio.get_running_loop().time() - getattr(self, "_poll_started", 0.0)
+        elapsed = asyncio.get_running_loop().time() - self._poll_started
         return max(0.0, self.options.poll_period_ms / 1000.0 - elapsed)
 
 

@@ -12,7 +12,7 @@ import math
 import pytest
 from plc_parts import stub_detect, stub_pose
 
-from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
+from appliance.domain import DetectionRequest, Pose, ResultCode
 from appliance.plc.exchange import PlcExchange
 from appliance.plc.handshake import HandshakeSettings
 from appliance.plc.link import ControlBits, RequestBlock, ResponseBlock, StatusBits

@@ -360,3 +360,36 @@ async def test_client_role_plc_refusing_the_write_is_an_operation_error():
     finally:
         await link.close()
         await side.close()
+
+
+async def test_server_role_a_plc_that_reconnects_reads_the_answer_it_missed():
+    release = asyncio.Event()
+
+    async def gated(request, arrived_s):
+        await release.wait()
+        return await stub_detect(request, arrived_s)
+
+    link, side = await _start("server", poll_period_ms=5)
+    exchange = PlcExchange(link, gated)
+    task = asyncio.create_task(exchange.run())
+    try:
+        assert await PlcSimulator(side).wait_alive(3.0) is not None
+        await side.write_request(RequestBlock(ControlBits.REQUEST, 11, 1, 1500.0, 0.0, 0.0, 1))
+        async with asyncio.timeout(3):
+            while not (await side.next_response(0.5)).status & StatusBits.BUSY:
+                pass
+        await side.close()  # the PLC's connection drops; the appliance keeps serving
+        release.set()
+        await asyncio.sleep(0.05)
+        await side.open()
+        b = await side.read_response()
+        assert (b.response_id, b.result_code, b.result_seq) == (11, ResultCode.OK, 1)
+        assert b.status & StatusBits.DONE and b.status & StatusBits.VALID
+        await side.write_request(RequestBlock(0, 11, 1, 1500.0, 0.0, 0.0, 2))
+        result = await PlcSimulator(side, first_request_id=12).request(SimRequest(1, Pose(1800.0, 0, 0)))
+        assert result.answered and not result.violations and result.response.result_seq == 2
+    finally:
+        exchange.stop()
+        await task
+        await side.close()
+        await link.close()
