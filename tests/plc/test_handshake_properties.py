@@ -34,6 +34,7 @@ events = st.one_of(
     st.just(("poll",)),
     st.tuples(st.just("time"), st.floats(0.001, 0.8)),
     st.tuples(st.just("result"), st.sampled_from(["ok", "ok", "no_carrier", "ok_nan", "camera"])),
+    st.just(("result_write_fails",)),
     st.just(("stale",)),
     st.tuples(st.just("link"), st.booleans()),
     st.tuples(st.just("health"), st.sampled_from([None, None, ResultCode.CAMERA_FAULT, ResultCode.INTERNAL_ERROR])),
@@ -49,6 +50,7 @@ class Epoch:
     ever_continuous: bool
     answers: int = 0
     stopped: bool = False
+    deadline_s: float = math.inf  # of the first detection (single shot: the answer's deadline)
 
 
 @dataclass
@@ -67,6 +69,16 @@ class Model:
     seen_request_bit: bool = False
     last: ResponseBlock = field(default_factory=ResponseBlock)
     written: list[ResponseBlock] = field(default_factory=list)
+    write_fails: bool = False
+    plc_seen: ResponseBlock = field(default_factory=ResponseBlock)
+
+    def delivered(self, r: ResponseBlock) -> None:
+        """What reaches the PLC: a single-shot OK answer only within its request timeout."""
+        e = self.epoch
+        if r.result_seq != self.plc_seen.result_seq and e is not None and not e.ever_continuous \
+                and r.result_code == ResultCode.OK:
+            assert self.t <= e.deadline_s, f"OK answer reached the PLC {self.t - e.deadline_s:.3f} s late"
+        self.plc_seen = r
 
     # -- reference of what a request is, from the blocks the handshake was given
     def _reference(self, block: RequestBlock) -> None:
@@ -91,8 +103,9 @@ class Model:
             self.cancelled.append(job)
         if actions.write is not None:
             self.check_write(actions.write)
-            if self.link_up:
+            if self.link_up and not self.write_fails:
                 self.hs.on_written(actions.write)
+                self.delivered(actions.write)
         if actions.start is not None:
             assert not self.jobs, "a second detection started while one runs"
             job = actions.start
@@ -100,6 +113,8 @@ class Model:
             assert job.request.request_id == self.epoch.request_id
             assert self.hs.check_request(job.request) is None
             assert job.deadline_s == job.arrived_s + TIMEOUT_S
+            if self.epoch.answers == 0 and self.epoch.deadline_s == math.inf:
+                self.epoch.deadline_s = job.deadline_s
             self.jobs[job.token] = job
 
     def check_write(self, r: ResponseBlock) -> None:
@@ -201,6 +216,17 @@ class Model:
                 "camera": DetectionResult(ResultCode.CAMERA_FAULT),
             }[ev[1]]
             self.apply(self.hs.on_result(token, result, self.t))
+        elif kind == "result_write_fails" and self.jobs and self.link_up:
+            # The result comes, its write fails, and only then the link is known to be down.
+            token = next(iter(self.jobs))
+            job = self.jobs.pop(token)
+            e = job.request.expected
+            self.write_fails = True
+            self.apply(self.hs.on_result(token, DetectionResult(
+                ResultCode.OK, Pose(e.depth_mm + 1, e.offset_mm, e.yaw_deg), 0.9), self.t))
+            self.write_fails = False
+            self.link_up = False
+            self.apply(self.hs.set_link(False, self.t))
         elif kind == "stale" and self.cancelled:
             job = self.cancelled[-1]
             before = len(self.written)
@@ -267,3 +293,22 @@ def test_continuous_every_result_counts_and_watchdog_only_when_heartbeat_stops(s
             m.apply(m.hs.on_result(token, DetectionResult(ResultCode.OK, Pose(1501, 0, 0), 0.9), m.t))
             assert m.last.result_seq == (seq + 1) & 0xFFFF
             assert m.hs.job is not None  # the next frame is already asked for
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0.0, 0.45), st.floats(0.0, 1.0), st.booleans())
+def test_an_answer_reaches_the_plc_in_time_or_as_timeout(result_after_s, outage_s, write_fails):
+    """Link lost around the result (before it, or by its failed write): OK within the timeout, else TIMEOUT."""
+    m = Model()
+    m.plc_writes(control=ControlBits.REQUEST, request_id=1, carrier_type=1, expected_depth=1500.0,
+                 expected_offset=0.0, expected_yaw=0.0)
+    m.advance(result_after_s)
+    m.step(("result_write_fails",) if write_fails else ("link", False))
+    if not write_fails:
+        m.step(("result", "ok"))
+    m.advance(outage_s)
+    m.step(("link", True))
+    assert m.plc_seen.response_id == 1 and m.plc_seen.status & StatusBits.DONE
+    late = m.t > m.epoch.deadline_s
+    assert m.plc_seen.result_code == (ResultCode.TIMEOUT if late else ResultCode.OK)
+    assert m.plc_seen.result_seq == 1
