@@ -41,6 +41,12 @@ from plugins.plc.modbus_server import Block, RegisterServer
 
 log = logging.getLogger(__name__)
 
+# pymodbus logs every failed connect and timed-out request itself, again at each
+# retry; this plugin reports a fault once when it starts and once when it ends.
+# An explicitly configured "pymodbus" logger level is left alone.
+if logging.getLogger("pymodbus").level == logging.NOTSET:
+    logging.getLogger("pymodbus").setLevel(logging.CRITICAL)
+
 
 class ModbusOptions(BaseModel):
     """``plc.options`` for ``plugin: modbus``."""

@@ -393,3 +393,14 @@ async def test_server_role_a_plc_that_reconnects_reads_the_answer_it_missed():
         await task
         await side.close()
         await link.close()
+
+
+async def test_server_role_port_in_use_is_a_clear_initialisation_error():
+    from appliance.errors import InitialisationError
+
+    first = ModbusLink({"role": "server", "port": 0})
+    async with first:
+        second = ModbusLink({"role": "server", "port": first.port})
+        with pytest.raises(InitialisationError, match=f"127.0.0.1:{first.port}"):
+            await second.open()
+        await second.close()
