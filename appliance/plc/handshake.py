@@ -28,7 +28,11 @@ Decisions where the spec leaves room (documented in docs/plc-integration.md):
   has the request timeout; a late one is answered TIMEOUT and the next starts.
 - While the PLC link is down (client roles), a single-shot result is held and
   written when the link returns if that is still within the request timeout,
-  otherwise TIMEOUT is written; continuous updates pause and resume.
+  otherwise TIMEOUT is written (likewise for an answer whose write failed: the
+  caller confirms writes with ``on_written``); continuous updates pause and
+  resume, and the watchdog waits for the link.
+- Continuous detections start at least ``continuous_min_period_ms`` apart, so
+  a pipeline that fails at once cannot flood the PLC with results.
 - FAULT clears when its cause is gone and the PLC has cleared REQUEST or
   started a new request.
 """
