@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="heatmap + soft-argmax (shipped) or the study's fully connected regression")
     p.add_argument("--no-colour", action="store_true", help="ablation: depth branch only")
     p.add_argument("--no-depth", action="store_true", help="ablation: colour branch only")
-    p.add_argument("--channels", type=int, default=16, help="base filter count")
+    p.add_argument("--channels", type=int, default=12, help="base filter count")
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=2e-3)

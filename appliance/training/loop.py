@@ -38,7 +38,7 @@ class TrainConfig:
     out_dir: str
     model_name: str = "landmarks"
     head: str = "heatmap"
-    channels: int = 16
+    channels: int = 12
     use_colour: bool = True
     use_depth: bool = True
     epochs: int = 20
@@ -76,6 +76,8 @@ def _heatmap_loss(logits: torch.Tensor, points: torch.Tensor, stride: int) -> to
 def _loss(model: LandmarkNet, batch: tuple) -> tuple[torch.Tensor, torch.Tensor]:
     colour, depth, geometry, points, _ = batch
     c, d, g, p = (torch.from_numpy(np.ascontiguousarray(x)) for x in (colour, depth, geometry, points))
+    # channels-last convolutions train about a fifth faster on CPU
+    c, d = c.contiguous(memory_format=torch.channels_last), d.contiguous(memory_format=torch.channels_last)
     pred, _, logits = model.forward_train(c, d, g)
     err = (pred - p).norm(dim=-1)                         # (B, 4) crop pixels
     loss = F.smooth_l1_loss(pred, p, beta=0.5)
@@ -173,6 +175,7 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
     log.info("training on %d frames (%d crops), validating on %d crops", train_cache.frames, len(train_cache),
              len(val_cache))
     model = LandmarkNet(cfg.head, spec.width, spec.height, cfg.use_colour, cfg.use_depth, cfg.channels)
+    model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(train_cache.frames / cfg.batch_size)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch,
@@ -235,7 +238,7 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
                             f"(raise --epochs to continue)")
     if best_path.is_file():
         model.load_state_dict(torch.load(best_path, map_location="cpu", weights_only=False)["model"])
-    model.eval()
+    model = model.to(memory_format=torch.contiguous_format).eval()
     onnx_path = export_onnx(model, out / f"{cfg.model_name}.onnx")
     batch = next(iter(Batches(val_cache, spec, 16, False, np.random.default_rng(0), all_variants=True)))
     equivalence = check_equivalence(model, onnx_path, batch[0], batch[1], batch[2])

@@ -48,9 +48,12 @@ class _HeatmapNet(nn.Module):
             fused += c
         self.fuse = _cbr(fused + 2, 3 * c, 1, 1)                                 # 1/4, + geometry planes
         self.down = nn.Sequential(_cbr(3 * c, 4 * c, 2), _cbr(4 * c, 4 * c), _cbr(4 * c, 4 * c))  # 1/8
-        self.up_quarter = _cbr(4 * c + 3 * c, 2 * c)
+        # decoder: 1x1 convolutions narrow the concatenations before the 3x3 ones (CPU training cost)
+        self.narrow_eighth = _cbr(4 * c, 2 * c, 1, 1)
+        self.up_quarter = nn.Sequential(_cbr(2 * c + 3 * c, 2 * c, 1, 1), _cbr(2 * c, 2 * c))
+        self.narrow_quarter = _cbr(2 * c, c, 1, 1)
         skip_half = (c if use_colour else 0) + (c // 2 if use_depth else 0)
-        self.up_half = nn.Sequential(_cbr(2 * c + skip_half, c), nn.Conv2d(c, 4, 1))
+        self.up_half = nn.Sequential(_cbr(c + skip_half, c, 1, 1), _cbr(c, c), nn.Conv2d(c, 4, 1))
         h2, w2 = self.hw
         xs = (torch.arange(w2, dtype=torch.float32) + 0.5) * self.stride - 0.5
         ys = (torch.arange(h2, dtype=torch.float32) + 0.5) * self.stride - 0.5
@@ -71,9 +74,9 @@ class _HeatmapNet(nn.Module):
         q = quarters[0]
         planes = geometry.view(-1, 2, 1, 1) * torch.ones_like(q[:, :2])
         f = self.fuse(torch.cat(quarters + [planes], dim=1))
-        e = self.down(f)
+        e = self.narrow_eighth(self.down(f))
         u = F.interpolate(e, scale_factor=2.0, mode="nearest")
-        u = self.up_quarter(torch.cat([u, f], dim=1))
+        u = self.narrow_quarter(self.up_quarter(torch.cat([u, f], dim=1)))
         u = F.interpolate(u, scale_factor=2.0, mode="nearest")
         logits = self.up_half(torch.cat([u] + halves, dim=1))             # (B, 4, H/2, W/2)
         b, k, hh, ww = logits.shape
@@ -132,7 +135,7 @@ class LandmarkNet(nn.Module):
     """Wrapper with the shared interface; ``forward`` gives (points, confidence) for export."""
 
     def __init__(self, head: str = "heatmap", width: int = 128, height: int = 128,
-                 use_colour: bool = True, use_depth: bool = True, channels: int = 16) -> None:
+                 use_colour: bool = True, use_depth: bool = True, channels: int = 12) -> None:
         super().__init__()
         if head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
