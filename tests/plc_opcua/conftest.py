@@ -11,12 +11,13 @@ from __future__ import annotations
 import socket
 
 import pytest
-from opcua_parts import Identity, LoopThread, Pki
+from opcua_parts import PASSWORD, Identity, LoopThread, Pki, free_port
 
 from appliance.commands.make_cert import create_certificate
+from plugins.plc.opcua import OpcUaLink, Options
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def peer():
     lt = LoopThread()
     yield lt
@@ -36,3 +37,24 @@ def pki(tmp_path_factory) -> Pki:
         key_path.write_bytes(key)
         made[name] = Identity(uri, cert_path, key_path)
     return Pki(root, **made)
+
+
+# The secured appliance server (session-wide: security tests and the node-opcua peer share it).
+@pytest.fixture(scope="session")
+def secure_appliance(peer, pki):
+    trust = pki.trust_dir("appliance-server", pki.plc)
+    options = Options(endpoint=f"opc.tcp://127.0.0.1:{free_port()}/carrier-appliance",
+                      certificate=pki.appliance.cert, private_key=pki.appliance.key, trust_dir=trust,
+                      allow_unencrypted=False, allow_anonymous=False, username="plc-user",
+                      password_env="CA_TEST_OPCUA_PASSWORD")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CA_TEST_OPCUA_PASSWORD", PASSWORD)
+
+        async def start() -> OpcUaLink:
+            link = OpcUaLink(options)
+            await link.open()
+            return link
+
+        link = peer.run(start())
+        yield link
+        peer.run(link.close())

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+PASSWORD = "s3cret-for-tests"  # of the test logins (not a real secret)
+
 
 def free_port() -> int:
     with socket.socket() as s:

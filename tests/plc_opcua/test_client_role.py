@@ -70,9 +70,9 @@ async def test_requests_by_subscription_and_value_only_responses_values_first(pe
         await link.write_response(response)
         seen = await peer.call(plc.read_response())
         assert (seen.status, seen.response_id, seen.depth, seen.result_seq) == (response.status, 12, 1799.0, 1)
-        # values in one call, then result_seq and status in a second one
-        assert len(plc.writes) == 2 and plc.writes[1] == ["result_seq", "status"]
-        assert "depth" in plc.writes[0] and "status" not in plc.writes[0]
+        # one Write call, result_seq and then status after the values they announce
+        assert len(plc.writes) == 1 and plc.writes[0][-2:] == ["result_seq", "status"]
+        assert "depth" in plc.writes[0]
         dv = plc.server.read_attribute_value(plc.node_id("depth"))
         assert dv.SourceTimestamp is None  # value only: no source timestamp, no status written
         # only what changed is written again (here: the heartbeat)
@@ -80,6 +80,21 @@ async def test_requests_by_subscription_and_value_only_responses_values_first(pe
         await link.write_response(ResponseBlock(**{**{n: getattr(response, n) for n in response.__dataclass_fields__},
                                                    "heartbeat": 4}))
         assert plc.writes == [["heartbeat"]]
+
+
+async def test_split_writes_announce_after_the_values_and_release_before_them(peer, plc):
+    async with OpcUaLink(client_options(plc.port, split_response_write=True)) as link:
+        done = ResponseBlock(status=StatusBits.READY | StatusBits.DONE | StatusBits.VALID, response_id=30,
+                             depth=1.0, offset=2.0, yaw=3.0, confidence=0.5, result_seq=5)
+        await link.write_response(ResponseBlock(status=StatusBits.READY | StatusBits.BUSY, response_id=29,
+                                                result_seq=4))
+        plc.writes.clear()
+        await link.write_response(done)
+        assert plc.writes == [["response_id", "depth", "offset", "yaw", "confidence"], ["result_seq", "status"]]
+        plc.writes.clear()
+        await link.write_response(ResponseBlock(status=StatusBits.READY | StatusBits.BUSY, response_id=30,
+                                                result_seq=5))  # the next request starts: VALID goes first
+        assert plc.writes == [["status"], ["depth", "offset", "yaw", "confidence"]]
 
 
 async def test_each_node_is_written_in_its_own_data_type_and_ns_index_form_works(peer, plc):

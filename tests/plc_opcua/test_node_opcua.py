@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
-from opcua_parts import free_port
+from opcua_parts import PASSWORD, free_port
 
 from appliance.commands.make_cert import create_certificate
 from appliance.domain import DetectionResult, Pose, ResultCode
@@ -97,27 +97,17 @@ async def finish(proc: asyncio.subprocess.Process) -> None:
             await proc.wait()
 
 
-async def test_node_opcua_plc_as_client_of_the_appliance_with_sign_and_encrypt(peer, pki, node_opcua, node_identity,
-                                                                                monkeypatch):
-    trust = pki.trust_dir("node-interop-server", pki.plc)
-    shutil.copy(node_identity / "peer.der", trust / "node-peer.der")
-    monkeypatch.setenv("CA_TEST_NODE_PASSWORD", "node-secret")
-    options = Options(endpoint=f"opc.tcp://127.0.0.1:{free_port()}/carrier-appliance",
-                      certificate=pki.appliance.cert, private_key=pki.appliance.key, trust_dir=trust,
-                      allow_unencrypted=False, allow_anonymous=False, username="plc",
-                      password_env="CA_TEST_NODE_PASSWORD")
+async def test_node_opcua_plc_as_client_of_the_appliance_with_sign_and_encrypt(peer, secure_appliance, node_opcua,
+                                                                                node_identity):
+    link = secure_appliance
+    trusted = link.options.trust_dir / "node-peer.der"
+    shutil.copy(node_identity / "peer.der", trusted)  # the engineer trusts the PLC's certificate
 
-    async def start() -> OpcUaLink:
-        link = OpcUaLink(options)
-        await link.open()
-        link.set_detect_handler(lambda r: _detect(r))
-        return link
-
-    async def _detect(request):
+    async def detect(request):
         return DetectionResult(ResultCode.OK, Pose(request.expected.depth_mm + 1, request.expected.offset_mm,
                                                    request.expected.yaw_deg), confidence=0.5)
 
-    async def serve(link: OpcUaLink) -> RequestBlock:
+    async def serve() -> RequestBlock:
         while True:
             block = await link.next_request(1.0)
             if block.control & 1 and block.request_id == 77:
@@ -126,25 +116,27 @@ async def test_node_opcua_plc_as_client_of_the_appliance_with_sign_and_encrypt(p
                     offset=-12.0, yaw=2.75, confidence=0.8125, result_seq=1))
                 return block
 
-    link = await peer.call(start())
-    proc = await start_peer(node_opcua, "client", options.effective_endpoint, str(node_identity / "peer.pem"),
-                            str(node_identity / "peer.key.pem"), str(node_identity / "pki-client"), "plc", "node-secret")
+    link.set_detect_handler(detect)
+    proc = await start_peer(node_opcua, "client", link.options.effective_endpoint, str(node_identity / "peer.pem"),
+                            str(node_identity / "peer.key.pem"), str(node_identity / "pki-client"), "plc-user",
+                            PASSWORD)
     try:
-        serving = asyncio.ensure_future(peer.call(serve(link), 60))
+        serving = asyncio.ensure_future(peer.call(serve(), 60))
         assert (await read_step(proc))["codes"] == ["Good"] * 7
         block = await serving
         assert block == RequestBlock(control=1, request_id=77, carrier_type=2, expected_depth=1750.5,
                                      expected_offset=-12.25, expected_yaw=2.5, plc_heartbeat=1)
         response = (await read_step(proc))["response"]
         assert response["response_id"] == 77 and response["depth"] == 1751.5 and response["confidence"] == 0.8125
-        detect = await read_step(proc)
-        assert detect["status"] == "Good" and detect["outputs"][:3] == [0, True, 1001.0]
+        detect_step = await read_step(proc)
+        assert detect_step["status"] == "Good" and detect_step["outputs"][:3] == [0, True, 1001.0]
         refusals = await read_step(proc)
         assert refusals == {"step": "refusals", "wrong_type": "BadTypeMismatch",
                             "response_write": "BadUserAccessDenied"}
     finally:
         await finish(proc)
-        await peer.call(link.close())
+        link.set_detect_handler(None)
+        trusted.unlink()
 
 
 async def test_appliance_as_client_of_a_node_opcua_plc(node_opcua, node_identity):

@@ -12,7 +12,7 @@ import shutil
 
 import pytest
 from asyncua import Client, ua
-from opcua_parts import drain, eventually, free_port
+from opcua_parts import PASSWORD, drain, eventually, free_port
 
 from appliance.errors import ConfigError, InitialisationError
 from appliance.plc.link import RequestBlock, ResponseBlock, StatusBits
@@ -20,31 +20,10 @@ from plugins.plc.opcua import OpcUaLink, OpcUaServerSide, Options, plc_side
 
 pytestmark = pytest.mark.timeout(60)
 
-PASSWORD = "s3cret-for-tests"
 FAST = dict(io_timeout_ms=2000, watchdog_interval_ms=300, reconnect_initial_ms=50, reconnect_max_ms=300)
 
 
 # -- appliance as server ------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def secure_appliance(peer, pki):
-    trust = pki.trust_dir("appliance-server", pki.plc)
-    options = Options(endpoint=f"opc.tcp://127.0.0.1:{free_port()}/carrier-appliance",
-                      certificate=pki.appliance.cert, private_key=pki.appliance.key, trust_dir=trust,
-                      allow_unencrypted=False, allow_anonymous=False, username="plc-user",
-                      password_env="CA_TEST_OPCUA_PASSWORD")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("CA_TEST_OPCUA_PASSWORD", PASSWORD)
-
-        async def start() -> OpcUaLink:
-            link = OpcUaLink(options)
-            await link.open()
-            return link
-
-        link = peer.run(start())
-        yield link
-        peer.run(link.close())
-
-
 def plc_client_options(link: OpcUaLink, pki, ident=None, **extra) -> Options:
     ident = ident or pki.plc
     settings = dict(endpoint=link.options.effective_endpoint, security_mode="SignAndEncrypt",

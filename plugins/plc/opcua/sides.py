@@ -48,7 +48,9 @@ class OpcUaClientSide(PlcSide):
     """A PLC that is an OPC UA client of the appliance (appliance role ``server``).
 
     It subscribes to the Response variables, so ``next_response`` returns as soon as
-    the appliance has written (publishing interval ``SIDE_PUBLISHING_MS``).
+    the appliance has written (publishing interval ``SIDE_PUBLISHING_MS``), with the
+    block as of that publish (one publish carries every change made before it; after
+    a timeout it reads the block instead).
     """
 
     def __init__(self, options: Options) -> None:
@@ -57,6 +59,9 @@ class OpcUaClientSide(PlcSide):
         self._nodes: dict[str, ua.NodeId] = {}
         self._detect: tuple[ua.NodeId, ua.NodeId] | None = None
         self._changed = asyncio.Event()
+        self._names: dict[ua.NodeId, str] = {}
+        self._mirror: dict[str, object] = {}
+        self._batch: dict[str, object] = {}
 
     async def open(self) -> None:
         if self._client is not None:
@@ -76,6 +81,8 @@ class OpcUaClientSide(PlcSide):
             raise InitialisationError(f"the server has no namespace {self.options.namespace_uri!r}") from exc
         self._nodes = {n: ua.NodeId(default_identifier(BLOCK_OF[n], n), ns) for n in REQUEST_FIELDS + RESPONSE_FIELDS}
         self._detect = (ua.NodeId("CarrierDetection", ns), ua.NodeId("CarrierDetection.Detect", ns))
+        self._names = {self._nodes[n]: n for n in RESPONSE_FIELDS}
+        self._mirror.clear()
         try:
             params = ua.CreateSubscriptionParameters(
                 RequestedPublishingInterval=SIDE_PUBLISHING_MS, RequestedMaxKeepAliveCount=250,
@@ -90,14 +97,26 @@ class OpcUaClientSide(PlcSide):
         self._client = client
 
     def datachange_notification(self, node: object, val: object, data: object) -> None:
+        name = self._names.get(node.nodeid)  # type: ignore[attr-defined]
+        if name is None:
+            return
+        if not self._batch:  # the notifications of one publish are delivered back to back
+            asyncio.get_running_loop().call_soon(self._flush)
+        self._batch[name] = val
+
+    def _flush(self) -> None:
+        self._mirror.update(self._batch)
+        self._batch.clear()
         self._changed.set()
 
     async def next_response(self, timeout_s: float) -> ResponseBlock:
         try:
             await asyncio.wait_for(self._changed.wait(), max(timeout_s, 0.0))
         except asyncio.TimeoutError:
-            pass
+            return await self.read_response()
         self._changed.clear()
+        if len(self._mirror) == len(RESPONSE_FIELDS):
+            return _response_from([self._mirror[n] for n in RESPONSE_FIELDS])
         return await self.read_response()
 
     async def close(self) -> None:
