@@ -153,7 +153,7 @@ class Service:
                     await self.link.open()
                 except Exception as exc:
                     raise InitialisationError(f"PLC link {self.link.key}: {exc}") from exc
-                stack.push_async_callback(self.link.close)
+                stack.push_async_callback(self._close_link)
                 if self.http is not None:
                     await self.http.open()
                     stack.push_async_callback(self.http.close)
@@ -241,6 +241,15 @@ class Service:
             raise InitialisationError(f"the pipeline fails on a camera frame: {type(exc).__name__}: {exc}") from exc
         self._warmed = True
         log.info("pipeline warmed up: %d runs in %.0f ms", WARMUP_RUNS, (time.monotonic() - started) * 1000)
+
+    async def _close_link(self) -> None:
+        # Bounded: a PLC library that swallows a cancellation must not keep the service from stopping.
+        try:
+            async with asyncio.timeout(self.config.timeouts.shutdown_timeout_ms / 1000.0):
+                await self.link.close()
+        except TimeoutError:
+            log.warning("the PLC link %s did not close within %d ms; stopping anyway", self.link.key,
+                        self.config.timeouts.shutdown_timeout_ms)
 
     async def _close_pipeline(self) -> None:
         close = _lifecycle(self.pipeline, "close")

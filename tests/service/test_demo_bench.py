@@ -1,0 +1,43 @@
+"""The demo and bench commands, short runs."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from appliance.cli import main
+from appliance.config import DEFAULT_MODEL_PATH
+
+
+NEAR = ("camera: {plugin: synthetic, options: {carrier_types: [euro_pallet], fps: 10,"
+        " start_depth_mm: 2100, end_depth_mm: 1900}}\n")
+
+
+def test_demo_answers_the_simulated_plc_with_true_poses_oracle_landmarks(capsys, tmp_path):
+    # Oracle corners (ground truth) exercise everything but the network: camera, PLC, pose, validity.
+    # The carrier stays near 2 m, where the checks accept good landmarks (at 3.5 m they rightly refuse many).
+    config = tmp_path / "near.yaml"
+    config.write_text(NEAR)
+    rc = main(["demo", "--config", str(config), "--landmarks", "oracle", "--single", "2", "--continuous", "1",
+               "--continuous-s", "0.5", "--gap-s", "0.1"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "ORACLE" in out
+    rows = [line for line in out.splitlines() if re.match(r"^ {0,3}\d+ ", line)]
+    assert len(rows) == 5, out  # 2 single, 1 continuous, NaN, unknown type
+    assert sum(" OK VALID " in r for r in rows) >= 1, out
+    assert "BAD_REQUEST" in rows[-2] and "UNKNOWN_CARRIER_TYPE" in rows[-1]
+    assert "saw no handshake violation" in out
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL_PATH.exists(), reason="the shipped landmark model is not in the tree yet")
+def test_demo_with_the_shipped_model(capsys, tmp_path):
+    config = tmp_path / "near.yaml"
+    config.write_text(NEAR)
+    rc = main(["demo", "--config", str(config), "--single", "3", "--continuous", "1", "--continuous-s", "0.5",
+               "--gap-s", "0.1"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    rows = [line for line in out.splitlines() if re.match(r"^ {0,3}\d+ ", line)]
+    assert sum(" OK VALID " in r for r in rows) >= 1, out
