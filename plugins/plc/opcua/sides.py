@@ -104,6 +104,12 @@ class OpcUaClientSide(PlcSide):
             asyncio.get_running_loop().call_soon(self._flush)
         self._batch[name] = val
 
+    def status_change_notification(self, status: ua.StatusChangeNotification) -> None:
+        # The appliance went away (e.g. it stopped first); reads now report the failure.
+        _log.info("PLC simulator: response subscription status %s", status.Status)
+        self._mirror.clear()
+        self._changed.set()
+
     def _flush(self) -> None:
         self._mirror.update(self._batch)
         self._batch.clear()
