@@ -229,3 +229,48 @@ async def test_systemd_gets_ready_status_watchdog_and_stopping(known_type):
             assert (await next_with("STOPPING"))["STOPPING"] == "1"
     finally:
         sock.close()
+
+
+async def test_playback_camera_lost_and_reopened_mid_run(tmp_path, known_type):
+    """The real librealsense playback camera: frames stop (as when a USB camera drops), the service answers
+    CAMERA_FAULT with READY clear, closes it, reopens it and answers again."""
+    import threading
+
+    import numpy as np
+
+    from appliance.errors import OperationError
+    from appliance.recording import write_approach_recording
+    from appliance.synth.generator import approach_sequence
+    from plugins.cameras.realsense_playback import Options, RealSensePlaybackCamera
+
+    path = tmp_path / "short.db3"
+    samples = approach_sequence(np.random.default_rng(1), "euro_pallet", 6, 30.0, resolution=(320, 240),
+                                start_depth_mm=2100.0, end_depth_mm=1900.0)
+    await asyncio.to_thread(write_approach_recording, path, samples, 30)
+
+    class DroppingPlayback(RealSensePlaybackCamera):
+        dropped = threading.Event()
+        opens = 0
+
+        async def open(self) -> None:
+            if self.dropped.is_set():
+                raise OperationError("camera not found")
+            self.opens += 1
+            await super().open()
+
+        def _grab(self, timeout_s: float):
+            if self.dropped.is_set():
+                raise OperationError("device disconnected")
+            return super()._grab(timeout_s)
+
+    camera = DroppingPlayback(Options(path=path))
+    async with running_service(camera=camera) as (service, plc, _):
+        assert (await plc.single_shot(known_type, Pose(2000.0, 0.0, 0.0))).result_code == ResultCode.OK
+        camera.dropped.set()
+        await plc.wait(lambda b: not ready(b))
+        block = await plc.single_shot(known_type, Pose(2000.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.CAMERA_FAULT
+        camera.dropped.clear()
+        await plc.wait(ready)
+        assert (await plc.single_shot(known_type, Pose(2000.0, 0.0, 0.0))).result_code == ResultCode.OK
+        assert camera.opens == 2
