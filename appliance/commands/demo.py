@@ -35,7 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, metavar="FILE",
                    help="configuration (default: the built-in defaults); the PLC link is moved to loopback")
     p.add_argument("--recording", type=Path, default=None, metavar="FILE.db3",
-                   help="play this recording (with its .gt.jsonl) instead of the synthetic camera")
+                   help="play this recording instead of the synthetic camera; true poses come from its "
+                        ".gt.jsonl when it has one, and the requests logged in its .requests.jsonl (from "
+                        "`record` or a recording service) are replayed at their times when it has one")
     p.add_argument("--single", type=int, default=8, help="single-shot requests (default 8)")
     p.add_argument("--continuous", type=int, default=2, help="continuous requests (default 2)")
     p.add_argument("--continuous-s", type=float, default=1.0,
@@ -112,12 +114,18 @@ async def _demo(args: argparse.Namespace) -> int:
                                   observer=observe) as (service, side):
         print(f"READY after {time.monotonic() - t_start:.1f} s; PLC simulator on 127.0.0.1:"
               f"{getattr(service.link, 'port', '?')}\n")
+        replay = _replay_plan(args, catalogue)
         print(f"{'req':>4} {'type':<18} {'mode':<10} {'expected d/o/yaw':>22} {'measured':>22} {'true':>22} "
               f"{'error':>20}  {'code':<20} {'latency':>8} {'proc':>6}")
         sim = PlcSimulator(side, timeout_s=5.0, clock=time.monotonic)
-        plan = _plan(args)
-        for kind in plan:
-            req = _next_request(kind, service, camera, catalogue, args.continuous_s)
+        plan: list = replay if replay is not None else _plan(args)
+        t_plan = time.monotonic()
+        for item in plan:
+            if isinstance(item, tuple):  # a logged request, at its time offset into the recording
+                req, at_s = item
+                await asyncio.sleep(max(0.0, t_plan + at_s - time.monotonic()))
+            else:
+                req = _next_request(item, service, camera, catalogue, args.continuous_s)
             r = await sim.request(req)
             results = seen.get(r.request_id, Seen()).results
             row = _row(r, req, results, truth, catalogue)
@@ -126,7 +134,7 @@ async def _demo(args: argparse.Namespace) -> int:
             await asyncio.sleep(args.gap_s)
         report = sim.report
         pct = service.stats.latency_percentiles()
-    _summary(rows, report, pct)
+    _summary(rows, report, pct, synthetic=config.camera.plugin == "synthetic")
     return 0 if report.ok else 1
 
 
@@ -137,6 +145,27 @@ def _plan(args: argparse.Namespace) -> list[str]:
     for i in range(args.continuous):
         plan.insert(min(len(plan), (i + 1) * every + i), "continuous")
     return plan + ["nan", "unknown"]
+
+
+def _replay_plan(args: argparse.Namespace, catalogue) -> list | None:
+    """The requests logged beside the recording (``<name>.requests.jsonl``), or None without a log."""
+    from appliance.plc.sim import SimRequest
+    from appliance.recording import read_request_log, requests_path
+
+    if args.recording is None or not requests_path(args.recording).exists():
+        return None
+    lines = read_request_log(args.recording)
+    if not lines:
+        return None
+    t0 = float(lines[0]["offset_s"])
+    print(f"replaying the {len(lines)} requests logged in {requests_path(args.recording).name}")
+    plan = []
+    for line in lines:
+        e = line["expected"]
+        plan.append((SimRequest(int(line["carrier_type"]), Pose(e["depth_mm"], e["offset_mm"], e["yaw_deg"]),
+                                continuous_s=args.continuous_s if line["continuous"] else 0.0),
+                     float(line["offset_s"]) - t0))
+    return plan
 
 
 def _next_request(kind: str, service, camera, catalogue, continuous_s: float):
@@ -192,7 +221,7 @@ def _row(r, req, results, truth, catalogue) -> dict:
             "errors": errors, "true": true is not None}
 
 
-def _summary(rows: list[dict], report, pct: dict) -> None:
+def _summary(rows: list[dict], report, pct: dict, synthetic: bool) -> None:
     print()
     codes: dict[str, int] = defaultdict(int)
     for row in rows:
@@ -211,8 +240,9 @@ def _summary(rows: list[dict], report, pct: dict) -> None:
     if pct.get("p50_ms") is not None:
         stages = ", ".join(f"{name} {v['p50_ms']:.1f}" for name, v in pct["stages"].items() if v["p50_ms"] is not None)
         print(f"appliance capture -> result: p50 {pct['p50_ms']:.1f} ms, p99 {pct['p99_ms']:.1f} ms over "
-              f"{pct['window']} results (stage p50 ms: {stages}); the synthetic camera renders each frame "
-              f"in this process, which slows everything else down (bench uses a recording)")
+              f"{pct['window']} results (stage p50 ms: {stages})"
+              + ("; the synthetic camera renders each frame in this process, which slows everything else "
+                 "down (bench uses a recording)" if synthetic else ""))
     if report.violations:
         print(f"handshake violations seen by the PLC simulator ({len(report.violations)}):")
         for v in report.violations:
