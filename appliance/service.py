@@ -186,7 +186,8 @@ class Service:
             raise _first_error(group) from group
         finally:
             sys.setswitchinterval(switch_interval)
-            self._executor.shutdown(wait=True, cancel_futures=True)
+            # waits for an inference in flight (milliseconds), off the loop
+            await asyncio.to_thread(self._executor.shutdown, wait=True, cancel_futures=True)
             self.notifier.close()
             self.state = "stopped"
             log.info("stopped")
