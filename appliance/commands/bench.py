@@ -60,8 +60,9 @@ def _cache_dir() -> Path:
     return Path(base) / "carrier-appliance" / "bench"
 
 
-def default_recording(carrier_type: str, frames: int = 90) -> Path:
-    """A synthetic approach creeping from 2100 to 1900 mm at 30 fps, recorded once (about 10 s of rendering)."""
+def default_recording(carrier_type: str, frames: int = 150) -> Path:
+    """A synthetic approach creeping from 2100 to 1900 mm at 30 fps, recorded once (about 15 s of rendering).
+    5 s long: playback pauses briefly each time it loops, so a short one would lower the frame rate."""
     from appliance.recording import write_approach_recording
     from appliance.synth.generator import approach_sequence
 
@@ -250,6 +251,9 @@ async def _continuous(args, service, side, obs: Observed) -> int:
         rates = [w[0] for w in windows]
         p50s = [w[2] for w in windows if math.isfinite(w[2])]
         rss = [w[4] for w in windows]
+        frames_total = service.hub.frames - frames0
+        print(f"{len(obs.stream)} results for {frames_total} camera frames "
+              f"({100.0 * len(obs.stream) / max(frames_total, 1):.1f} % of the frames answered)")
         print(f"results/s min {min(rates):.1f}, mean {np.mean(rates):.1f} (camera {BENCH_FPS} fps); "
               f"p50 first {p50s[0]:.1f} ms -> last {p50s[-1]:.1f} ms; "
               f"RSS first {rss[0]:.1f} MB -> last {rss[-1]:.1f} MB ({rss[-1] - rss[0]:+.1f} MB)"
