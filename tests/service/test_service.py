@@ -274,3 +274,16 @@ async def test_playback_camera_lost_and_reopened_mid_run(tmp_path, known_type):
         await plc.wait(ready)
         assert (await plc.single_shot(known_type, Pose(2000.0, 0.0, 0.0))).result_code == ResultCode.OK
         assert camera.opens == 2
+
+
+async def test_a_request_not_answered_in_time_gets_timeout_and_the_next_one_is_served(known_type):
+    pipeline = StandInPipeline()
+    async with running_service(pipeline=pipeline) as (service, plc, _):
+        pipeline.delay_s = 0.8  # beyond the default request timeout of 500 ms
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.TIMEOUT and not block.status & StatusBits.VALID
+        pipeline.delay_s = 0.002
+        block = await plc.single_shot(known_type, Pose(1500.0, 0.0, 0.0))
+        assert block.result_code == ResultCode.OK
+        assert service.stats.results_by_code["TIMEOUT"] == 1  # answered by the handshake, still counted
+        assert ready(block)
