@@ -37,7 +37,8 @@ class FrameHub:
         self.faults = 0
         self.last_error = ""
         self._streaming = False
-        self._new_frame = asyncio.Condition()
+        # (after_s, future) of requests waiting for a frame; resolved in the same loop turn it arrives
+        self._waiters: list[tuple[float, asyncio.Future[RGBDFrame | None]]] = []
         self._first_frame = asyncio.Event()
 
     @property
@@ -64,15 +65,20 @@ class FrameHub:
             return frame
         if not self._streaming:
             raise OperationError(f"camera {self.camera.key} is not streaming: {self.last_error or 'starting'}")
+        waiter: asyncio.Future[RGBDFrame | None] = asyncio.get_running_loop().create_future()
+        entry = (t_monotonic, waiter)
+        self._waiters.append(entry)
         try:
-            async with asyncio.timeout(timeout_s), self._new_frame:
-                await self._new_frame.wait_for(
-                    lambda: not self._streaming or (self.latest is not None and self.latest.timestamp_s > t_monotonic))
+            async with asyncio.timeout(timeout_s):
+                frame = await waiter
         except TimeoutError:
             raise OperationTimeout(f"camera {self.camera.key}: no new frame within {timeout_s * 1000:.0f} ms") from None
-        if not self._streaming or self.latest is None:
+        finally:
+            if entry in self._waiters:
+                self._waiters.remove(entry)
+        if frame is None:
             raise OperationError(f"camera {self.camera.key} stopped streaming: {self.last_error}")
-        return self.latest
+        return frame
 
     async def run(self) -> None:
         """Until cancelled: open, stream, and reopen after faults. Closes the camera when cancelled."""
@@ -114,8 +120,15 @@ class FrameHub:
         self.frames += 1
         self._streaming = True
         self._first_frame.set()
-        async with self._new_frame:
-            self._new_frame.notify_all()
+        if self._waiters:
+            waiting, self._waiters = self._waiters, []
+            for after_s, waiter in waiting:
+                if waiter.done():
+                    continue
+                if frame.timestamp_s > after_s:
+                    waiter.set_result(frame)
+                else:
+                    self._waiters.append((after_s, waiter))
 
     async def _down(self, reason: str) -> None:
         if self._streaming:
@@ -123,8 +136,10 @@ class FrameHub:
         self._streaming = False
         self.last_error = reason
         self.latest = None  # a frame from before the fault must never answer a later request
-        async with self._new_frame:
-            self._new_frame.notify_all()
+        waiting, self._waiters = self._waiters, []
+        for _, waiter in waiting:
+            if not waiter.done():
+                waiter.set_result(None)
 
     async def _close_camera(self) -> None:
         try:
