@@ -74,9 +74,22 @@ async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.
                                           f"(status {service.status()['fault']})")
         yield service, side
     finally:
+        # The end that is a client leaves first, so the server never drops a live session.
+        if side_open and role == "server":
+            await side.close()
+            side_open = False
         service.stop()
         try:
             await asyncio.wait_for(asyncio.shield(task), 30)
         finally:
             if side_open:
                 await side.close()
+
+
+def plc_address(service: Service) -> str:
+    """Where the service's PLC link is (for messages): host:port or the OPC UA endpoint."""
+    opts = service.link.options
+    endpoint = getattr(opts, "endpoint", None)
+    if endpoint:
+        return str(endpoint)
+    return f"{getattr(opts, 'host', '127.0.0.1')}:{getattr(opts, 'port', '?')}"

@@ -262,7 +262,7 @@ async def _continuous(args, service, side, obs: Observed) -> int:
 
 
 async def _bench(args: argparse.Namespace) -> int:
-    from appliance.loopback import loopback_appliance
+    from appliance.loopback import loopback_appliance, plc_address
 
     config = _bench_config(args)
     obs = Observed()
@@ -272,7 +272,7 @@ async def _bench(args: argparse.Namespace) -> int:
         print(f"carrier-appliance bench: model {config.detector.model_path}"
               f"{f' ({info.sha256[:12]})' if info is not None and getattr(info, 'sha256', None) else ''}\n"
               f"  camera realsense-playback {config.camera.options.path.name} ({BENCH_FPS} fps, looping), "
-              f"PLC {config.plc.plugin} {getattr(opts, 'role', '')} on 127.0.0.1:{getattr(opts, 'port', '?')}"
+              f"PLC {config.plc.plugin} {getattr(opts, 'role', '')} at {plc_address(service)}"
               f"{f', poll {opts.poll_period_ms:g} ms' if getattr(opts, 'role', '') == 'client' else ''}\n"
               f"  machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
         if args.continuous:

@@ -84,7 +84,7 @@ def _fmt_err(measured: Pose | None, true: Pose | None) -> str:
 
 
 async def _demo(args: argparse.Namespace) -> int:
-    from appliance.loopback import loopback_appliance
+    from appliance.loopback import loopback_appliance, plc_address
     from appliance.plc.sim import PlcSimulator, SimRequest
     from appliance.registry import load as load_plugin
 
@@ -112,8 +112,7 @@ async def _demo(args: argparse.Namespace) -> int:
     rows: list[dict] = []
     async with loopback_appliance(config, catalogue=catalogue, camera=camera, pipeline=pipeline,
                                   observer=observe) as (service, side):
-        print(f"READY after {time.monotonic() - t_start:.1f} s; PLC simulator on 127.0.0.1:"
-              f"{getattr(service.link, 'port', '?')}\n")
+        print(f"READY after {time.monotonic() - t_start:.1f} s; PLC simulator at {plc_address(service)}\n")
         replay = _replay_plan(args, catalogue)
         print(f"{'req':>4} {'type':<18} {'mode':<10} {'expected d/o/yaw':>22} {'measured':>22} {'true':>22} "
               f"{'error':>20}  {'code':<20} {'latency':>8} {'proc':>6}")
