@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 import time
+from collections import deque
 from typing import Any
 
 import cv2
@@ -20,6 +22,25 @@ def import_rs() -> Any:
         raise PluginUnavailable("RealSense cameras need the Python package 'pyrealsense2' "
                                 "(pip install pyrealsense2; it needs libusb-1.0)") from exc
     return rs
+
+
+_GRAVE: deque[tuple[float, tuple[Any, ...]]] = deque()
+_GRAVE_LOCK = threading.Lock()
+_GRAVE_S = 1.0
+
+
+def bury(*objects: Any) -> None:
+    """Keep stopped librealsense objects (pipeline, config, profile) alive for a second.
+
+    Destroying a playback pipeline right after ``stop()`` races with its winding-down
+    threads in pyrealsense2 2.59 ("pure virtual method called" or SIGSEGV, measured about
+    once in 200 start/stop cycles; none in 600 cycles with 50 ms between stop and release).
+    """
+    now = time.monotonic()
+    with _GRAVE_LOCK:
+        _GRAVE.append((now, objects))
+        while _GRAVE and now - _GRAVE[0][0] > _GRAVE_S:
+            _GRAVE.popleft()
 
 
 def depth_scale_mm(units_m: float) -> float:

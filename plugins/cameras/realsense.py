@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from appliance.camera import CameraSource
 from appliance.domain import RGBDFrame
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
-from plugins.cameras._librealsense import frameset_to_rgbd, import_rs
+from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +137,7 @@ class RealSenseCamera(CameraSource):
         self._pipeline_factory = pipeline_factory
         self._lock = threading.Lock()
         self._pipe: Any = None
+        self._profile: Any = None
         self._align: Any = None
         self._filters: list[tuple[str, Any]] = []
         self._open = False
@@ -154,8 +155,6 @@ class RealSenseCamera(CameraSource):
 
     def _open_blocking(self) -> None:
         self._rs = import_rs()
-        self._filters = build_filter_chain(self._rs, self.options.filters)
-        self._align = self._rs.align(self._rs.stream.color)
         with self._lock:
             try:
                 self._start()
@@ -164,7 +163,7 @@ class RealSenseCamera(CameraSource):
             self._open = True
         log.info("RealSense %s started: %dx%d @ %d fps, filters: %s", self.device_info.get("serial", "?"),
                  self.options.width_px, self.options.height_px, self.options.fps,
-                 ", ".join(n for n, _ in self._filters) or "none")
+                 ", ".join(n for n, _ in build_filter_chain(self._rs, self.options.filters)) or "none")
 
     def _describe_start_error(self, exc: RuntimeError) -> str:
         o = self.options
@@ -198,7 +197,11 @@ class RealSenseCamera(CameraSource):
             self._check_device_present()
         pipe = self._pipeline_factory() if self._pipeline_factory else self._rs.pipeline()
         profile = pipe.start(self._config())
-        self._pipe = pipe
+        # Processing blocks keep the last frames they saw; they live and die with their pipeline.
+        self._filters = build_filter_chain(self._rs, self.options.filters)
+        self._align = self._rs.align(self._rs.stream.color)
+        # librealsense can abort in stop() when the profile start() returned is gone by then.
+        self._pipe, self._profile = pipe, profile
         self._last_frame_s = time.monotonic()
         try:
             dev = profile.get_device()
@@ -209,12 +212,16 @@ class RealSenseCamera(CameraSource):
             self.device_info = {}
 
     def _stop(self) -> None:
+        # Blocks first: a held frame that outlives its device crashes librealsense.
+        self._align, self._filters = None, []
         pipe, self._pipe = self._pipe, None
         if pipe is not None:
             try:
                 pipe.stop()
             except RuntimeError as exc:
                 log.debug("stopping the RealSense pipeline: %s", exc)
+        bury(pipe, self._profile)
+        self._profile = None
 
     async def close(self) -> None:
         if not self._open:

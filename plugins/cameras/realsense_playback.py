@@ -25,7 +25,7 @@ from appliance.errors import ApplianceError, InitialisationError, OperationError
 from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_truth_path,
                                  read_recording_ground_truth)
 from plugins.cameras._common import Pacer
-from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, is_aligned
+from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs, is_aligned
 from plugins.cameras.realsense import FilterOptions, build_filter_chain
 
 log = logging.getLogger(__name__)
@@ -61,6 +61,8 @@ class RealSensePlaybackCamera(CameraSource):
         self._lock = threading.Lock()
         self._pipe: Any = None
         self._config: Any = None
+        self._profile: Any = None
+        self._player: Any = None
         self._align: Any = None
         self._filters: list[tuple[str, Any]] = []
         self._pacer = Pacer()
@@ -94,7 +96,6 @@ class RealSensePlaybackCamera(CameraSource):
             except ApplianceError as exc:
                 raise InitialisationError(f"camera {self.key}: {exc}") from exc
         self._rs = import_rs()
-        self._filters = build_filter_chain(self._rs, self.options.filters)
         with self._lock:
             try:
                 self._start_pipeline()
@@ -124,19 +125,30 @@ class RealSensePlaybackCamera(CameraSource):
             color = profile.get_stream(rs.stream.color)
         except RuntimeError as exc:
             pipe.stop()
+            bury(pipe, profile, cfg)
             raise RuntimeError(f"the recording needs a depth and a colour stream ({exc})") from exc
         self.aligned_in_file = is_aligned(rs, depth, color)
+        # Processing blocks keep the last frames they saw; they live and die with their pipeline.
         self._align = None if self.aligned_in_file else rs.align(rs.stream.color)
+        self._filters = build_filter_chain(rs, self.options.filters)
         self._period_s = 1.0 / max(1, color.fps())
-        self._pipe, self._config, self._ended = pipe, cfg, False
+        # librealsense aborts in stop() ("pure virtual method called") when the profile that
+        # start() returned is gone by then (measured: within 2 of 150 start/stop cycles): keep
+        # the config, the profile and the player until the pipeline has stopped.
+        self._pipe, self._config, self._profile, self._ended = pipe, cfg, profile, False
+        self._player = player
 
     def _stop_pipeline(self) -> None:
+        # Blocks first: a held frame that outlives its playback device crashes librealsense.
+        self._align, self._filters = None, []
         pipe, self._pipe = self._pipe, None
         if pipe is not None:
             try:
                 pipe.stop()
             except RuntimeError as exc:
                 log.debug("stopping the playback pipeline: %s", exc)
+        bury(pipe, self._player, self._profile, self._config)
+        self._player = self._profile = self._config = None
 
     async def close(self) -> None:
         if not self._open:
@@ -184,8 +196,7 @@ class RealSensePlaybackCamera(CameraSource):
             ok, fs = self._pipe.try_wait_for_frames(min(_POLL_MS, remaining_ms))
             if ok:
                 return self._convert(fs)
-            if self._pipe.get_active_profile().get_device().as_playback().current_status() \
-                    != self._rs.playback_status.stopped:
+            if self._player.current_status() != self._rs.playback_status.stopped:
                 continue
             ok, fs = self._pipe.try_wait_for_frames(_POLL_MS)  # drain what the pipeline still holds
             if ok:

@@ -216,8 +216,9 @@ async def test_synthetic_follows_an_approach_and_moves_to_the_next_type():
         assert cam.approaches == 2
 
 
-def _write_unaligned_recording(path, n=4):
-    """What a live D455 records: depth on its own grid (smaller, other intrinsics, 95 mm off colour)."""
+def _write_unaligned_recording(path, n=12):
+    """What a live D455 records: depth on its own grid (smaller, other intrinsics, 95 mm off colour), two
+    sensors (the player may drop a few leading frames of such files, hence 12 frames for one checked)."""
     import pyrealsense2 as rs
 
     def stream(sensor, kind, fmt, bpp, uid, w, h, f):

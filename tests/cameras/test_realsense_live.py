@@ -96,7 +96,9 @@ async def test_no_camera_is_a_clear_initialisation_error():
 
 
 class FakeUsb:
-    """A 'USB camera' that plays a recording through the real rs.pipeline and can be unplugged."""
+    """A 'USB camera' that plays a recording through the real rs.pipeline and can be unplugged.
+
+    Each start plays the recording from its first frame; the tests take fewer frames than it holds."""
 
     def __init__(self, recording):
         self.recording = recording
@@ -122,7 +124,8 @@ class FakePipeline:
             raise RuntimeError("No device connected")
         self.pipe = rs.pipeline()
         cfg = rs.config()
-        cfg.enable_device_from_file(str(self.usb.recording), repeat_playback=True)
+        # No repeat: stopping a tiny looping playback aborted the process now and then (librealsense).
+        cfg.enable_device_from_file(str(self.usb.recording), repeat_playback=False)
         cfg.resolve(rs.pipeline_wrapper(self.pipe)).get_device().as_playback().set_real_time(False)
         return self.pipe.start(cfg)
 
@@ -134,8 +137,7 @@ class FakePipeline:
 
     def stop(self):
         if self.pipe is not None:
-            self.pipe.stop()
-            self.pipe = None
+            self.pipe.stop()  # the plugin keeps this object (and so self.pipe) alive a while after
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ from appliance.errors import DatasetError, OperationError
 from appliance.geometry import CameraIntrinsics
 from appliance.recording import (RequestLog, ground_truth_path, read_recording_ground_truth, read_request_log,
                                  requests_path, write_approach_recording)
+from plugins.cameras._librealsense import bury
 
 
 class Stream:
@@ -43,8 +44,10 @@ def play(path):
             d, c = fs.get_depth_frame(), fs.get_color_frame()
             out.append((d.get_frame_number(), c.get_frame_number(), d.get_timestamp(), c.get_timestamp(),
                         np.asanyarray(d.get_data()).copy(), np.asanyarray(c.get_data()).copy()))
+            del fs, d, c  # no frame may outlive the playback device
     finally:
         pipe.stop()
+        bury(pipe, profile, cfg)
     return streams, scale, ext, out
 
 
