@@ -40,9 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "`record` or a recording service) are replayed at their times when it has one")
     p.add_argument("--single", type=int, default=8, help="single-shot requests (default 8)")
     p.add_argument("--continuous", type=int, default=2, help="continuous requests (default 2)")
-    p.add_argument("--continuous-s", type=float, default=1.0,
-                   help="how long each continuous request is held, seconds (default 1; the vehicle keeps "
-                        "driving, so after about 200 mm the carrier leaves the envelope: OUT_OF_RANGE)")
+    p.add_argument("--continuous-s", type=float, default=0.5,
+                   help="how long each continuous request is held, seconds (default 0.5). The synthetic "
+                        "vehicle drives at about 0.4 m/s and a request keeps its expected pose, so after "
+                        "about 200 mm (the envelope) the answers turn OUT_OF_RANGE, as they should")
     p.add_argument("--gap-s", type=float, default=0.4, help="pause between requests, seconds (the vehicle moves on)")
     p.add_argument("--landmarks", choices=("model", "oracle"), default="model",
                    help="model: the configured detector (the product); oracle: ground-truth corners, "
