@@ -48,6 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--card", nargs="?", const=MODELS_DIR / "MODEL_CARD.md", type=Path,
                    help="write the model card (default appliance/data/models/MODEL_CARD.md)")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
+    p.add_argument("--about", default="", help="a line for the model card on where the dataset came from")
 
 
 def _detector(path: Path, args: argparse.Namespace):
@@ -86,6 +87,9 @@ def evaluate(args: argparse.Namespace) -> dict:
                   f"perturbation {M.perturbation_class(true, s.request.expected)}"]
         if M.perturbation_share(true, s.request.expected) <= 1.0 + 1e-9:
             groups.append(ENVELOPE_GROUP)
+        vis = M.visibility_bucket(tgt.visible_fraction)
+        if vis is not None:
+            groups.append(f"visibility {vis}")
         for name, det in dets.items():
             t = time.perf_counter()
             lm = det.detect(s.frame, carrier, s.request.expected, s.vehicle_from_camera)
@@ -114,6 +118,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         for name, det in dets.items():
             result["models"][name]["bench_ms"] = _bench(det, bench_samples)
     result["machine"] = {"cpu": _cpu_name(), "threads": args.threads, "python": platform.python_version()}
+    result["about"] = args.about
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
     result["command"] = "carrier-appliance " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
@@ -158,7 +163,7 @@ def print_report(result: dict, out=None) -> None:
     first = result["models"][names[0]]["groups"]
     order = ["all"] + sorted(g for g in first if g.startswith("type ")) + sorted(g for g in first if g.startswith("depth ")) \
         + M.perturbation_order(first) \
-        + [g for g in first if g == ENVELOPE_GROUP]
+        + [g for g in first if g == ENVELOPE_GROUP] + M.visibility_order(first)
     for g in order:
         row = f"{g:<44}{first[g]['px']['n']:>6}"
         for n in names:

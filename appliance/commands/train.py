@@ -71,6 +71,27 @@ def _generator_info(root: Path) -> dict:
     return {}
 
 
+def _generator_version() -> dict:
+    """appliance version and, in a git checkout, the commit of the generator's code (dirty or not)."""
+    import subprocess
+
+    from appliance import __version__
+
+    out = {"package": "appliance.synth", "appliance_version": __version__}
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%H", "--", "appliance/synth"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--", "appliance/synth"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return out
+    if commit:
+        out["git_commit"] = commit
+        out["locally_modified"] = bool(dirty)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         from appliance.training.loop import TrainConfig, train
@@ -80,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     catalogue = load_catalogue(args.catalogue)
     train_sets = [_split(d, "train") for d in args.datasets]
     val_sets = [_split(d, "val") for d in args.val]
-    provenance: dict = {"command": " ".join(["carrier-appliance", *sys.argv[2:]]) if sys.argv[1:2] == ["train"]
+    provenance: dict = {"command": " ".join(["carrier-appliance", *sys.argv[1:]]) if sys.argv[1:2] == ["train"]
                         else "carrier-appliance train"}
     if args.generate:
         from appliance.synth.generator import generate
@@ -95,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
             log.info("generated %s in %.0f s", split, time.monotonic() - t0)
             provenance[f"generated_{split}"] = {"frames": n, "seed": seed, "types": types,
                                                 "seconds": round(time.monotonic() - t0, 1)}
+        provenance["generator"] = _generator_version()
         train_sets = [(str(data), "train")]
         val_sets = val_sets or [(str(data), "val")]
     if not train_sets:

@@ -59,9 +59,23 @@ def perturbation_class(true: Pose, expected: Pose) -> str:
     return OUTSIDE_CLASS
 
 
+def visibility_bucket(visible_fraction: float | None) -> str | None:
+    """BOP ``visib_fract`` of the target in three buckets (None when the dataset has none)."""
+    if visible_fraction is None:
+        return None
+    if visible_fraction >= 0.9:
+        return "≥ 90 % visible"
+    return "70–90 % visible" if visible_fraction >= 0.7 else "< 70 % visible"
+
+
 def perturbation_order(groups) -> list[str]:
     """The perturbation groups present, smallest class first."""
     names = [f"perturbation {n}" for _, n in PERTURBATION_CLASSES] + [f"perturbation {OUTSIDE_CLASS}"]
+    return [n for n in names if n in groups]
+
+
+def visibility_order(groups) -> list[str]:
+    names = [f"visibility {n}" for n in ("≥ 90 % visible", "70–90 % visible", "< 70 % visible")]
     return [n for n in names if n in groups]
 
 
