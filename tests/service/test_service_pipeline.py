@@ -9,9 +9,11 @@ import pytest
 from service_parts import ground_truth_pipeline, make_config, running_service, small_synthetic_camera
 
 from appliance.catalogue import load_catalogue
+from appliance.config import DEFAULT_MODEL_PATH
 from appliance.domain import Pose, ResultCode
 from appliance.loopback import free_loopback_port
 from appliance.plc.link import StatusBits
+from appliance.service import build_pipeline
 
 
 async def _http_get(port: int, path: str) -> tuple[int, bytes]:
@@ -25,7 +27,10 @@ async def _http_get(port: int, path: str) -> tuple[int, bytes]:
     return int(head.split()[1]), body
 
 
-async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics(tmp_path):
+@pytest.mark.parametrize("landmarks", ["oracle", "model"])
+async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics(tmp_path, landmarks):
+    if landmarks == "model" and not DEFAULT_MODEL_PATH.exists():
+        pytest.skip("the shipped landmark model is not in the tree")
     port = free_loopback_port()
     base = make_config()
     diag = base.diagnostics.model_copy(update={
@@ -34,7 +39,9 @@ async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics
         "prometheus": base.diagnostics.prometheus.model_copy(update={"enabled": True})})
     config = base.model_copy(update={"diagnostics": diag})
     camera = small_synthetic_camera()
-    pipeline = ground_truth_pipeline(config, camera)
+    # oracle: ground-truth corners (pose and validity alone); model: the shipped network, as on the vehicle
+    pipeline = ground_truth_pipeline(config, camera) if landmarks == "oracle" else \
+        build_pipeline(config, load_catalogue(config.catalogue_dir))
     used: dict[int, int] = {}
     catalogue = load_catalogue()
 
@@ -44,30 +51,35 @@ async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics
 
     async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) \
             as (service, plc, _):
+        valid = 0
         for _ in range(4):
             gt = camera.ground_truth_for(service.hub.latest.frame_number)
             code = catalogue.by_name(gt.request.carrier_type).code
             block = await plc.single_shot(code, gt.request.expected)
-            assert block.result_code == ResultCode.OK and block.status & StatusBits.VALID, block
+            assert block.result_code in (ResultCode.OK, ResultCode.LOW_CONFIDENCE), block
+            if not block.status & StatusBits.VALID:
+                continue  # refusing is allowed; a wrong VALID pose is not
+            valid += 1
             true = camera.ground_truth_for(used[block.response_id]).true_pose()
             err = Pose(block.depth, block.offset, block.yaw).minus(true)
             # the spec's tolerance: 1 % of the true depth in depth and offset, 1 degree in yaw
             assert abs(err.depth_mm) <= 0.01 * true.depth_mm and abs(err.offset_mm) <= 0.01 * true.depth_mm
             assert abs(err.yaw_deg) <= 1.0
+        assert valid >= (4 if landmarks == "oracle" else 2)
         bad = await plc.single_shot(code, Pose(9000.0, 0.0, 0.0))  # beyond the working range
         assert bad.result_code == ResultCode.BAD_REQUEST
         status, body = await _http_get(port, "/status")
         doc = json.loads(body)
         assert status == 200 and doc["ready"] and doc["requests_total"] == 5
-        assert doc["last_results"][0]["code"] == "BAD_REQUEST" and doc["last_results"][1]["valid"]
+        assert doc["last_results"][0]["code"] == "BAD_REQUEST" and doc["last_results"][1]["carrier_type"] == code
         assert doc["latency"]["p50_ms"] > 0
         status, body = await _http_get(port, "/metrics")
-        assert b'carrier_appliance_results_total{code="OK"} 4' in body
+        assert f'carrier_appliance_results_total{{code="OK"}} {valid}'.encode() in body
         for _ in range(200):  # images are written off the request path; wait for the writer
             if service.stats.images_written >= 4:
                 break
             await asyncio.sleep(0.02)
         names = sorted(p.name for p in tmp_path.iterdir())
-        assert len(names) == 3 and all(n.endswith("-ok.jpg") for n in names), names  # ring of 3
+        assert len(names) == 3 and all(n.endswith(("-ok.jpg", "-low_confidence.jpg")) for n in names), names
         status, body = await _http_get(port, "/images/latest.jpg")
         assert status == 200 and body[:2] == b"\xff\xd8"
