@@ -10,6 +10,7 @@ model card from these figures and the models' sidecars.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import platform
@@ -21,6 +22,7 @@ import numpy as np
 
 from appliance.catalogue import load_catalogue
 from appliance.dataset import DatasetReader
+from appliance.domain import Pose
 from appliance.errors import ApplianceError
 from appliance.landmarks import metrics as M
 from appliance.landmarks.model_card import write_card
@@ -48,6 +50,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--card", nargs="?", const=MODELS_DIR / "MODEL_CARD.md", type=Path,
                    help="write the model card (default appliance/data/models/MODEL_CARD.md)")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
+    p.add_argument("--misplace", metavar="LO:HI", help="replace each request's expected pose by one that misses the "
+                   "true pose by LO..HI times the envelope on one axis (the others inside), e.g. 1.0:1.6: "
+                   "robustness to carriers placed beyond the envelope")
     p.add_argument("--about", default="", help="a line for the model card on where the dataset came from")
 
 
@@ -71,6 +76,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     tables = {name: M.ErrorTable() for name in dets}
     times = {name: [] for name in dets}
     passes = {name: [] for name in dets}
+    misplace = _parse_misplace(args.misplace) if args.misplace else None
+    rng = np.random.default_rng(4)
     frames, skipped = 0, 0
     bench_samples = []
     t0 = time.monotonic()
@@ -83,6 +90,8 @@ def evaluate(args: argparse.Namespace) -> dict:
             skipped += 1
             continue
         carrier = catalogue.get(s.request.carrier_type)
+        if misplace is not None:
+            s.request = dataclasses.replace(s.request, expected=_misplaced(rng, true, *misplace))
         groups = [f"type {carrier.name}", f"depth {M.depth_bucket(true.depth_mm)}",
                   f"perturbation {M.perturbation_class(true, s.request.expected)}"]
         if M.perturbation_share(true, s.request.expected) <= 1.0 + 1e-9:
@@ -122,6 +131,24 @@ def evaluate(args: argparse.Namespace) -> dict:
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
     result["command"] = "carrier-appliance " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
+
+
+def _parse_misplace(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(":"))
+    except ValueError as exc:
+        raise ApplianceError(f"--misplace {text!r}: expected LO:HI, e.g. 1.0:1.6") from exc
+    if not 0 <= lo <= hi:
+        raise ApplianceError(f"--misplace {text!r}: needs 0 <= LO <= HI")
+    return lo, hi
+
+
+def _misplaced(rng: np.random.Generator, true: Pose, lo: float, hi: float) -> Pose:
+    d = rng.uniform(-1.0, 1.0, 3)
+    axis = int(rng.integers(3))
+    d[axis] = (1.0 if rng.random() < 0.5 else -1.0) * rng.uniform(lo, hi)
+    env = M.ENVELOPE
+    return Pose(true.depth_mm - d[0] * env[0], true.offset_mm - d[1] * env[1], true.yaw_deg - d[2] * env[2])
 
 
 def _bench(det, samples, repeats: int = 20) -> dict[str, float]:
@@ -181,9 +208,12 @@ def print_report(result: dict, out=None) -> None:
         w(f"{n} ({m['head']}, sha256 {m['sha256'][:12]}):\n")
         w(f"  mean error {a['cm']['mean']:.3f} cm, {a['px']['mean']:.3f} px "
           f"(target <= {TARGET_MEAN_CM} cm and <= {TARGET_MEAN_PX} px: {'met' if ok_acc else 'NOT met'})\n")
-        w(f"  landmarks within 2 cm, whole envelope: {100 * m['within_2cm_envelope']:.2f} % "
-          f"(target >= {100 * TARGET_WITHIN_SHARE:.0f} %: {'met' if ok_within else 'NOT met'}); all frames "
-          f"{100 * m['within_2cm_all']:.2f} %\n")
+        if np.isfinite(m["within_2cm_envelope"]):
+            w(f"  landmarks within 2 cm, whole envelope: {100 * m['within_2cm_envelope']:.2f} % "
+              f"(target >= {100 * TARGET_WITHIN_SHARE:.0f} %: {'met' if ok_within else 'NOT met'}); all frames "
+              f"{100 * m['within_2cm_all']:.2f} %\n")
+        else:
+            w(f"  landmarks within 2 cm: {100 * m['within_2cm_all']:.2f} % (no request inside the envelope)\n")
         src = f"--bench, {t['frames']} frames x {t['repeats']}" if "bench_ms" in m else "during the evaluation"
         w(f"  detect() incl. preprocessing, batch 1, {result['machine']['threads']} threads ({src}): mean "
           f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "

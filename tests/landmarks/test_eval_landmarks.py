@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -59,3 +60,14 @@ def test_eval_landmarks_names_a_missing_split(tiny_model, tiny_dataset, capsys):
                "--paper-model", "none"])
     assert rc == 2
     assert "nope" in capsys.readouterr().err
+
+
+def test_misplace_moves_every_request_beyond_the_envelope(tiny_model, tiny_dataset, capsys):
+    rc = main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--model", tiny_model[0]["onnx"],
+               "--paper-model", "none", "--misplace", "1.05:1.3"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert re.search(r"perturbation outside the envelope +16 ", out)
+    assert "no request inside the envelope" in out
+    assert main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--model", tiny_model[0]["onnx"],
+                 "--paper-model", "none", "--misplace", "2:1"]) == 2
