@@ -163,14 +163,20 @@ def background_limit_mm(carrier: CarrierType, reference_mm: float, spec: InputSp
     return reference_mm + spec.envelope_depth_mm + yaw_reach + spec.background_margin_mm
 
 
-def crop_images(color: np.ndarray, depth_mm: np.ndarray, crop: Crop) -> tuple[np.ndarray, np.ndarray]:
+def crop_images(color: np.ndarray, depth: np.ndarray, crop: Crop, depth_scale_mm: float = 1.0
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Colour (bilinear) and depth (nearest: no blending across edges or with missing depth) crops.
 
-    Outside the image: black colour, depth 0 (missing)."""
+    ``depth`` is raw sensor units (uint16) or mm (float) times ``depth_scale_mm``; cropping the raw
+    image first spares converting the whole frame. Outside the image: black colour, depth 0 (missing).
+    Returns the colour crop and the depth crop in float32 mm."""
     M = crop.matrix()
     size = (crop.width, crop.height)
     c = cv2.warpAffine(color, M, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    d = cv2.warpAffine(depth_mm, M, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    d = cv2.warpAffine(depth, M, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    d = d.astype(np.float32, copy=False)
+    if depth_scale_mm != 1.0:
+        d = d * np.float32(depth_scale_mm)
     return c, d
 
 
@@ -211,12 +217,13 @@ def prepare(frame: RGBDFrame, carrier: CarrierType, expected: Pose, camera_from_
     if crop is None:
         crop = Crop.around(envelope_box(carrier, expected, camera_from_vehicle, intr, spec), spec.width, spec.height)
     ref = reference_depth_mm(carrier, expected, camera_from_vehicle)
-    return prepare_arrays(frame.color, frame.depth_mm(), carrier, ref, crop, quad_uv, spec)
+    return prepare_arrays(frame.color, frame.depth, carrier, ref, crop, quad_uv, spec, frame.depth_scale_mm)
 
 
-def prepare_arrays(color: np.ndarray, depth_mm: np.ndarray, carrier: CarrierType, reference_mm: float,
-                   crop: Crop, quad_uv: np.ndarray, spec: InputSpec) -> NetInput:
-    c, d = crop_images(color, depth_mm, crop)
+def prepare_arrays(color: np.ndarray, depth: np.ndarray, carrier: CarrierType, reference_mm: float,
+                   crop: Crop, quad_uv: np.ndarray, spec: InputSpec, depth_scale_mm: float = 1.0) -> NetInput:
+    """``depth``: raw units times ``depth_scale_mm`` (a frame's uint16 depth), or mm with scale 1."""
+    c, d = crop_images(color, depth, crop, depth_scale_mm)
     colour, depth = normalise(c, d, reference_mm, background_limit_mm(carrier, reference_mm, spec), spec)
     return NetInput(colour, depth, quad_geometry(crop.to_crop(quad_uv), spec), crop, reference_mm)
 

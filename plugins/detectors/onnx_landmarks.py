@@ -109,12 +109,12 @@ class OnnxLandmarkDetector(LandmarkDetector):
             raise OperationError("landmark detector used before load()")
         o, spec = self.options, self.info.spec
         c2v = vehicle_from_camera.inverse()
-        color, depth_mm = frame.color, frame.depth_mm()
+        color, depth, scale = frame.color, frame.depth, frame.depth_scale_mm
         intr = frame.intrinsics
         ref = pp.reference_depth_mm(carrier, expected, c2v)
         prior = pp.project_clamped(intr, pp.face_corners_camera(carrier, expected, c2v))
         crop = pp.Crop.around(pp.envelope_box(carrier, expected, c2v, intr, spec), spec.width, spec.height)
-        inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, prior, spec)
+        inp = pp.prepare_arrays(color, depth, carrier, ref, crop, prior, spec, scale)
         pts, conf = self._run(inp)
         uv = crop.to_image(pts)
         passes = 1
@@ -123,13 +123,13 @@ class OnnxLandmarkDetector(LandmarkDetector):
         while passes < o.max_passes - reserve and (
                 conf.min() < o.recrop_confidence or pp.near_border(pts, crop, o.border_fraction)):
             crop = pp.recentred_crop(crop, uv)
-            inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, prior, spec)
+            inp = pp.prepare_arrays(color, depth, carrier, ref, crop, prior, spec, scale)
             pts, conf = self._run(inp)
             uv = crop.to_image(pts)
             passes += 1
         for _ in range(min(o.refine_passes, o.max_passes - passes)):
             crop = pp.refine_crop(uv, spec)
-            inp = pp.prepare_arrays(color, depth_mm, carrier, ref, crop, uv, spec)
+            inp = pp.prepare_arrays(color, depth, carrier, ref, crop, uv, spec, scale)
             pts, conf = self._run(inp)
             uv = crop.to_image(pts)
             passes += 1

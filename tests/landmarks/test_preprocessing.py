@@ -114,3 +114,14 @@ def test_prepare_on_a_frame_puts_true_corners_inside_the_crop(catalogue):
     tight = pp.refine_crop(true_uv, spec)
     assert tight.scale > inp.crop.scale
     assert not pp.near_border(tight.to_crop(true_uv), tight, 0.05)
+
+
+def test_raw_depth_with_a_scale_crops_like_millimetres():
+    rng = np.random.default_rng(0)
+    raw = rng.integers(0, 4000, (120, 160)).astype(np.uint16)
+    colour = np.zeros((120, 160, 3), np.uint8)
+    crop = Crop(x0=20.0, y0=10.0, scale=0.9, width=64, height=64)
+    _, d_raw = pp.crop_images(colour, raw, crop, depth_scale_mm=0.5)
+    _, d_mm = pp.crop_images(colour, raw.astype(np.float32) * 0.5, crop)
+    np.testing.assert_array_equal(d_raw, d_mm)
+    assert d_raw.dtype == np.float32
