@@ -64,7 +64,9 @@ def _onnx_detector(model_path: Path, options: dict[str, Any] | None = None):
     from appliance import registry
 
     cls = registry.load("detectors", "onnx")
-    opts = {"model_path": str(model_path), **(options or {})}
+    if hasattr(options, "model_dump"):  # the configuration's validated plugin options
+        options = options.model_dump()
+    opts = {**(options or {}), "model_path": str(model_path)}
     det = cls(opts)
     det.load()
     return det
@@ -90,7 +92,8 @@ def _detectors(args: argparse.Namespace, detector_cfg: Any) -> tuple[Any, str, A
     else:
         raise ApplianceError(f"--detector {spec!r}: expected onnx or oracle[:sigma_px]")
     if PAPER_MODEL.exists():
-        paper = _onnx_detector(PAPER_MODEL, {"head": "regression"})
+        # The study ran its network once on the request's crop: no re-centred or refinement passes.
+        paper = _onnx_detector(PAPER_MODEL, {"max_passes": 1, "refine_passes": 0})
         paper_label = f"study's regression head {PAPER_MODEL.name}"
     else:
         paper = ours if isinstance(ours, OracleLandmarkDetector) else OracleLandmarkDetector(oracle_opts)
