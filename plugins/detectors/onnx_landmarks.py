@@ -6,6 +6,10 @@ Passes, at most ``max_passes`` in all:
    or beyond the envelope's edge), the same window again, centred on that prediction;
 3. ``refine_passes`` tight refinement crops around the prediction, which see the face at a higher resolution.
 The model's json sidecar supplies the input spec, so preprocessing is exactly that of training.
+
+``Landmarks.confidence`` is, per corner, the share of the heatmap's probability within about
+3 crop pixels of the reported point (0..1); low values go with large errors (occluded or
+unseen corners). The study's regression variant has no confidence and reports 1.0.
 """
 
 from __future__ import annotations
@@ -134,4 +138,6 @@ class OnnxLandmarkDetector(LandmarkDetector):
             uv = crop.to_image(pts)
             passes += 1
         self.last_passes = passes
-        return Landmarks(uv.astype(np.float64), np.clip(conf, 0.0, 1.0))
+        if not np.all(np.isfinite(uv)):
+            raise OperationError(f"landmark model {o.model_path.name} returned non-finite coordinates")
+        return Landmarks(uv.astype(np.float64), np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0))
