@@ -229,7 +229,8 @@ async def _continuous(args, service, side, obs: Observed) -> int:
         await asyncio.sleep(min(0.25, max(0.0, next_report - time.monotonic())))
         if time.monotonic() >= next_report:
             t = time.monotonic()
-            chunk = obs.stream[seen:]
+            chunk = obs.stream[:]
+            del obs.stream[:len(chunk)]  # keep the bench's own memory flat over long runs
             seen += len(chunk)
             proc = [p for _, p, _ in chunk if p > 0]
             codes: dict[str, int] = {}
@@ -252,8 +253,8 @@ async def _continuous(args, service, side, obs: Observed) -> int:
         p50s = [w[2] for w in windows if math.isfinite(w[2])]
         rss = [w[4] for w in windows]
         frames_total = service.hub.frames - frames0
-        print(f"{len(obs.stream)} results for {frames_total} camera frames "
-              f"({100.0 * len(obs.stream) / max(frames_total, 1):.1f} % of the frames answered)")
+        print(f"{seen} results for {frames_total} camera frames "
+              f"({100.0 * seen / max(frames_total, 1):.1f} % of the frames answered)")
         print(f"results/s min {min(rates):.1f}, mean {np.mean(rates):.1f} (camera {BENCH_FPS} fps); "
               f"p50 first {p50s[0]:.1f} ms -> last {p50s[-1]:.1f} ms; "
               f"RSS first {rss[0]:.1f} MB -> last {rss[-1]:.1f} MB ({rss[-1] - rss[0]:+.1f} MB)"
