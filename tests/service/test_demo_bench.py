@@ -41,3 +41,25 @@ def test_demo_with_the_shipped_model(capsys, tmp_path):
     assert rc == 0, out
     rows = [line for line in out.splitlines() if re.match(r"^ {0,3}\d+ ", line)]
     assert sum(" OK VALID " in r for r in rows) >= 1, out
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL_PATH.exists(), reason="the shipped landmark model is not in the tree yet")
+def test_bench_prints_the_latency_breakdown_and_the_continuous_table(capsys, tmp_path):
+    import numpy as np
+
+    from appliance.recording import write_approach_recording
+    from appliance.synth.generator import approach_sequence
+
+    recording = tmp_path / "short.db3"
+    write_approach_recording(recording, approach_sequence(np.random.default_rng(2), "euro_pallet", 8, 30.0,
+                                                          start_depth_mm=2100.0, end_depth_mm=1900.0), 30)
+    assert main(["bench", "--recording", str(recording), "--requests", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "single-shot: 5 of 5 requests answered from a frame" in out, out
+    assert re.search(r"request -> result \(target\)\s+[\d.]+", out) and "target p50 <= 15 ms" in out
+    assert main(["bench", "--recording", str(recording), "--continuous", "--duration-s", "2",
+                 "--report-every-s", "1"]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if re.match(r"^\s+[12] +\d", line)]
+    assert len(rows) == 2, out  # one line a second: results/s, frames/s, latency, RSS
+    assert "% of the frames answered" in out
