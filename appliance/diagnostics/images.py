@@ -123,9 +123,9 @@ class AnnotatedImageRing:
                 log.info("diagnostic images are written to %s again", self.directory)
                 self._failing = False
             self._names.append(name)
-            if self._on_written is not None:
-                self._on_written()
             await asyncio.to_thread(self._prune)
+            if self._on_written is not None:  # counted once the folder holds the ring as it stays
+                self._on_written()
 
     def _write(self, job: ImageJob, name: str) -> None:
         image = annotate(job)
