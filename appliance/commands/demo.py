@@ -50,6 +50,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "for checking pose and validity without a model (marked in the output)")
 
 
+# The synthetic scene of the demo on built-in defaults: one approach per carrier type, 2.4 m to 1.4 m.
+DEMO_SCENE = {"frames_per_approach": 30, "start_depth_mm": 2400.0, "end_depth_mm": 1400.0}
+
+
 @dataclass
 class Seen:
     """What the service observed for one request id."""
@@ -65,6 +69,10 @@ def _demo_config(args: argparse.Namespace) -> AppConfig:
         camera = CameraSettings.model_validate({"plugin": "realsense-playback", "options": {"path": args.recording},
                                                 "mounting": config.camera.mounting.model_dump()})
         config = config.model_copy(update={"camera": camera})
+    elif args.config is None and config.camera.plugin == "synthetic":
+        # Built-in defaults: shorter approaches, so a run of the demo shows every carrier type in turn.
+        options = config.camera.options.model_copy(update=DEMO_SCENE)
+        config = config.model_copy(update={"camera": config.camera.model_copy(update={"options": options})})
     elif config.camera.plugin not in ("synthetic", "realsense-playback", "dataset"):
         raise ConfigError(f"demo needs a camera with ground truth (synthetic, realsense-playback or dataset), "
                           f"the configuration names {config.camera.plugin!r}")
