@@ -23,6 +23,9 @@ Decisions where the spec leaves room (documented in docs/plc-integration.md):
   clears VALID and the pose values (NaN) and leaves them.
 - REQUEST cleared before the answer withdraws the request: its detection is
   cancelled, BUSY clears and no result is written for it.
+- In continuous mode the PLC may update the expected pose under the same
+  ``request_id`` as the vehicle moves; each detection starts with the newest
+  one (an unusable update is answered with its code and ends the updates).
 - In continuous mode every result, error answers included, starts the next
   detection; one detection at a time, so no queue builds up. Each detection
   has the request timeout; a late one is answered TIMEOUT and the next starts.
@@ -247,6 +250,8 @@ class Handshake:
         a = self._active
         if not self._request_bit or a is None or block.request_id != a.request_id:
             self._start_request(block, continuous, now, out)
+        elif a.continuous and not a.stopped and self._expected_changed(a, block):
+            self._follow_expected(a, block, now, out)
         elif continuous != a.continuous:
             a.continuous = continuous
             if continuous:  # updates resume under the same id
@@ -370,6 +375,31 @@ class Handshake:
         return self.response
 
     # ------------------------------------------------------------------ internals
+    @staticmethod
+    def _expected_changed(a: _Active, block: RequestBlock) -> bool:
+        e = a.request.expected
+        new = (block.expected_depth, block.expected_offset, block.expected_yaw)
+        return any(not (x == y or (math.isnan(x) and math.isnan(y)))
+                   for x, y in zip((e.depth_mm, e.offset_mm, e.yaw_deg), new))
+
+    def _follow_expected(self, a: _Active, block: RequestBlock, now: float, out: Actions) -> None:
+        """Continuous mode: the vehicle moves, so the PLC may update the expected pose under the
+        same request_id; the next detection uses it. An unusable update ends the request like a
+        bad request (its code at once, then no further updates)."""
+        a.request = DetectionRequest(
+            carrier_type=a.request.carrier_type,
+            expected=Pose(block.expected_depth, block.expected_offset, block.expected_yaw),
+            request_id=a.request_id, continuous=True)
+        problem = self.check_request(a.request)
+        if problem is not None:
+            code, detail = problem
+            log.info("continuous request %d: expected pose update answered %s: %s", a.request_id, code.name, detail)
+            if a.job is not None:  # its result must not be written after this answer
+                out.cancel.append(a.job.token)
+                a.job = None
+            a.stopped = True
+            self._answer(a, DetectionResult(code, detail=detail), now)
+
     def _start_request(self, block: RequestBlock, continuous: bool, now: float, out: Actions) -> None:
         old = self._active
         if old is not None and old.job is not None:

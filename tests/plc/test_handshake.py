@@ -146,6 +146,29 @@ def test_continuous_results_count_up_and_keep_done():
     assert hs.on_result(a.start.token, ok(), 0.12).start is None
 
 
+def test_continuous_follows_the_expected_pose_the_plc_updates():
+    hs = new_hs()
+    job = hs.on_request(request(4, CONT, depth=3000.0), 0.0).start
+    assert job.request.expected.depth_mm == 3000.0
+    # The vehicle drives on; the PLC updates the expected pose under the same id.
+    assert not hs.on_request(request(4, CONT, depth=2500.0, offset=20.0), 0.005).start
+    nxt = hs.on_result(job.token, ok(), 0.01).start
+    assert nxt.request.expected == Pose(2500.0, 20.0, 0.0) and nxt.request.request_id == 4
+    # An unusable update ends the request with its code; the detection in flight is cancelled.
+    a = hs.on_request(request(4, CONT, depth=math.nan), 0.015)
+    assert a.write.result_code == ResultCode.BAD_REQUEST and a.cancel == [nxt.token]
+    assert not a.write.status & StatusBits.VALID and a.start is None
+    assert not hs.on_result(nxt.token, ok(), 0.02)
+
+
+def test_single_shot_ignores_expected_pose_changes_while_busy():
+    hs = new_hs()
+    job = hs.on_request(request(5, depth=1500.0), 0.0).start
+    assert not hs.on_request(request(5, depth=math.nan), 0.005)
+    a = hs.on_result(job.token, ok(), 0.01)
+    assert a.write.result_code == ResultCode.OK and a.write.status & StatusBits.VALID
+
+
 def test_continuous_timeout_answers_and_retries():
     hs = new_hs()
     job = hs.on_request(request(4, CONT, hb=1), 0.0).start
