@@ -218,6 +218,7 @@ class ModbusLink(PlcLink):
             try:
                 async with asyncio.timeout(o.io_timeout_ms / 1000.0 * 2):
                     ok = await client.connect()
+                _raise_if_cancelling()
                 if not ok:
                     raise OperationError("connection refused or timed out")
                 self._client = client
@@ -249,6 +250,7 @@ class ModbusLink(PlcLink):
         self._poll_started = asyncio.get_running_loop().time()
         async with asyncio.timeout(o.io_timeout_ms / 1000.0):
             reply = await client.read_holding_registers(o.request_base, count=REQUEST_COUNT, device_id=o.unit_id)
+        _raise_if_cancelling()
         if reply.isError():
             raise OperationError(f"PLC refused reading the request block (FC3 at {o.request_base}, "
                                  f"{REQUEST_COUNT} registers): {reply}")
@@ -259,6 +261,14 @@ class ModbusLink(PlcLink):
         # Fixed period from the start of the last read, not a fixed gap after it.
         elapsed = asyncio.get_running_loop().time() - self._poll_started
         return max(0.0, self.options.poll_period_ms / 1000.0 - elapsed)
+
+
+def _raise_if_cancelling() -> None:
+    """pymodbus 3.16 swallows the cancellation of a request in flight and returns normally;
+    without this check ``close()`` could wait forever for the supervisor to end."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
 
 
 # ----------------------------------------------------------- plugin module API

@@ -404,3 +404,20 @@ async def test_server_role_port_in_use_is_a_clear_initialisation_error():
         with pytest.raises(InitialisationError, match=f"127.0.0.1:{first.port}"):
             await second.open()
         await second.close()
+
+
+async def test_client_role_close_never_hangs_on_a_read_in_flight():
+    # pymodbus swallows the cancellation of a read in flight; close() must still end the supervisor.
+    side = plc_side("client", {"role": "client", "host": "127.0.0.1", "port": free_port()})
+    await side.open()
+    try:
+        for _ in range(40):
+            link = ModbusLink({"role": "client", "host": "127.0.0.1", "port": side.options.port,
+                               "poll_period_ms": 1, "reconnect_min_ms": 20, "reconnect_max_ms": 100})
+            await link.open()
+            assert await link.next_request(2.0) is not None
+            await asyncio.sleep(0.003)
+            async with asyncio.timeout(2.0):
+                await link.close()
+    finally:
+        await side.close()
