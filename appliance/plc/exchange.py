@@ -48,6 +48,8 @@ from appliance.plc.link import PlcLink, RequestBlock, ResponseBlock
 
 log = logging.getLogger(__name__)
 
+_NOT_LOGGED = object()
+
 Detect = Callable[[DetectionRequest, float], Awaitable[DetectionResult]]
 Ready = Callable[[], "bool | ResultCode | None"]
 
@@ -89,7 +91,8 @@ class PlcExchange:
         self._jobs: dict[int, asyncio.Task[None]] = {}
         self._link_up = False
         self._pending_write: ResponseBlock | None = None
-        self._health_logged: ResultCode | None = None
+        self._health_logged: object = _NOT_LOGGED  # so the first state is always logged
+        self._could_serve = False
         self._link_fault = False  # logged once when it starts, once when it recovers
         self._running = False
 
@@ -165,9 +168,12 @@ class PlcExchange:
             fault = self._health()
             if fault != self._health_logged:
                 if fault is None:
-                    log.info("appliance can serve again: READY set")
-                else:
+                    log.info("appliance can serve%s: READY set", " again" if self._could_serve else "")
+                    self._could_serve = True
+                elif self._could_serve:
                     log.warning("appliance cannot serve (%s): READY cleared, FAULT set", fault.name)
+                else:  # start-up: camera or model not up yet, not a fault worth a warning
+                    log.info("appliance not ready yet (%s): READY clear, requests answered at once", fault.name)
                 self._health_logged = fault
             self._apply(hs.set_health(fault, now), tg)
             while self._inbox:
