@@ -25,7 +25,7 @@ from appliance.catalogue import DEFAULT_CATALOGUE_DIR
 from appliance.domain import Pose
 from appliance.errors import ConfigError, PluginUnavailable
 from appliance.geometry import CameraMounting, RigidTransform
-from appliance.plc.handshake import HandshakeSettings
+from appliance.plc.handshake import HandshakeSettings, WorkingRange
 from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.yamlio import LocatedYaml, read_located, validate_located
 
@@ -173,19 +173,9 @@ class PlcSettings(_PluginSection):
     handshake: HandshakeSettings = Field(default_factory=dict, validate_default=True,
                                          description="Request timeout, PLC watchdog and heartbeat of the handshake.")
 
-    @field_validator("handshake", mode="before")
-    @classmethod
-    def _one_working_range(cls, value: Any) -> Any:
-        # HandshakeSettings carries a working range of its own; the top-level `working_range` is the
-        # one that applies (appliance/service.py), so a second one here would be silently ignored.
-        if isinstance(value, dict) and "working_range" in value:
-            raise _problem(("working_range",), "set the working range at the top-level key `working_range`")
-        return value
 
-
-# Keys of the models that the file may not set (see PlcSettings._one_working_range).
-NOT_IN_FILE: dict[str, Any] = {"plc": {"handshake": {"working_range"}}}
-NOT_IN_FILE_KEYS = ("plc.handshake.working_range", "detector.options.model_path")
+# Keys of the models that the file may not set (the detector's model path is `detector.model_path`).
+NOT_IN_FILE_KEYS = ("detector.options.model_path",)
 
 
 class DetectorSettings(_PluginSection):
@@ -213,33 +203,6 @@ class EnvelopeSettings(_Section):
     def contains(self, expected: Pose, found: Pose) -> bool:
         d = found.minus(expected)
         return abs(d.depth_mm) <= self.depth_mm and abs(d.offset_mm) <= self.offset_mm and abs(d.yaw_deg) <= self.yaw_deg
-
-
-class WorkingRangeSettings(_Section):
-    """Which expected poses are usable requests at all; others are answered BAD_REQUEST at once."""
-
-    min_depth_mm: float = Field(500.0, ge=0, description="Smallest expected depth, mm.")
-    max_depth_mm: float = Field(4000.0, gt=0, le=20000, description="Largest expected depth, mm.")
-    max_abs_offset_mm: float = Field(1000.0, ge=0, le=10000, description="Largest |expected offset|, mm.")
-    max_abs_yaw_deg: float = Field(30.0, ge=0, le=180, description="Largest |expected yaw|, degrees.")
-
-    @model_validator(mode="after")
-    def _ordered(self) -> WorkingRangeSettings:
-        if self.min_depth_mm >= self.max_depth_mm:
-            raise ValueError(f"min_depth_mm ({self.min_depth_mm:g}) must be below max_depth_mm ({self.max_depth_mm:g})")
-        return self
-
-    def problem(self, expected: Pose) -> str | None:
-        """Why ``expected`` is not a usable request, or None when it is."""
-        if not expected.is_finite():
-            return "expected pose is not a finite number"
-        if not self.min_depth_mm <= expected.depth_mm <= self.max_depth_mm:
-            return f"expected depth {expected.depth_mm:g} mm outside {self.min_depth_mm:g}..{self.max_depth_mm:g} mm"
-        if abs(expected.offset_mm) > self.max_abs_offset_mm:
-            return f"expected offset {expected.offset_mm:g} mm beyond ±{self.max_abs_offset_mm:g} mm"
-        if abs(expected.yaw_deg) > self.max_abs_yaw_deg:
-            return f"expected yaw {expected.yaw_deg:g} deg beyond ±{self.max_abs_yaw_deg:g} deg"
-        return None
 
 
 class TimeoutSettings(_Section):
@@ -322,7 +285,7 @@ class AppConfig(_Section):
                                       json_schema_extra={"default_text": "carrier_types/ (shipped)"},
                                       description="Folder of carrier type YAML files (docs/carrier-types.md).")
     envelope: EnvelopeSettings = Field(default_factory=dict, validate_default=True, description="Placement envelope.")
-    working_range: WorkingRangeSettings = Field(default_factory=dict, validate_default=True, description="Usable requests.")
+    working_range: WorkingRange = Field(default_factory=dict, validate_default=True, description="Usable requests.")
     pose: PoseSettings = Field(default_factory=dict, validate_default=True, description="Pose estimator.")
     validity: ValiditySettings = Field(default_factory=dict, validate_default=True, description="Validity checks.")
     timeouts: TimeoutSettings = Field(default_factory=dict, validate_default=True, description="Time limits.")
@@ -358,7 +321,7 @@ def config_to_yaml(config: AppConfig) -> str:
     """The configuration as YAML that load_config reads back to an equal configuration."""
     import yaml
 
-    data = config.model_dump(mode="json", exclude=NOT_IN_FILE)
+    data = config.model_dump(mode="json")
     if "model_path" in data["detector"]["options"]:
         del data["detector"]["options"]["model_path"]  # it is detector.model_path
     return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)

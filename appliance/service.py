@@ -44,7 +44,6 @@ from appliance.errors import InitialisationError, OperationError, OperationTimeo
 from appliance.frame_hub import FrameHub
 from appliance.geometry import RigidTransform
 from appliance.plc.exchange import PlcExchange
-from appliance.plc.handshake import HandshakeSettings, WorkingRange
 from appliance.plc.link import PlcLink, StatusBits
 from appliance.systemd_notify import SystemdNotifier
 
@@ -61,16 +60,6 @@ GIL_SWITCH_INTERVAL_S = 0.001
 
 # (request, result, frame or None, arrived_s) after every result, for the demo, bench and tests.
 ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None, float], None]
-
-
-def handshake_settings(config: AppConfig) -> HandshakeSettings:
-    """The handshake settings with the configuration's top-level ``working_range`` applied."""
-    base = getattr(config.plc, "handshake", None) or HandshakeSettings()
-    wr = config.working_range
-    return base.model_copy(update={"working_range": WorkingRange(
-        depth_min_mm=wr.min_depth_mm, depth_max_mm=wr.max_depth_mm,
-        offset_min_mm=-wr.max_abs_offset_mm, offset_max_mm=wr.max_abs_offset_mm,
-        yaw_min_deg=-wr.max_abs_yaw_deg, yaw_max_deg=wr.max_abs_yaw_deg)})
 
 
 def build_pipeline(config: AppConfig, catalogue: Catalogue) -> Any:
@@ -112,9 +101,9 @@ class Service:
         t = config.timeouts
         self.hub = FrameHub(self.camera, frame_timeout_s=t.camera_frame_timeout_ms / 1000.0,
                             open_timeout_s=t.camera_open_timeout_ms / 1000.0)
-        self.exchange = PlcExchange(self.link, self.detect, settings=handshake_settings(config),
+        self.exchange = PlcExchange(self.link, self.detect, settings=config.plc.handshake,
                                     known_carrier_type=lambda code: self.catalogue.by_code(code) is not None,
-                                    ready=self.health)
+                                    ready=self.health, working_range=config.working_range)
         diag = config.diagnostics
         self.images: AnnotatedImageRing | None = None
         if diag.images.enabled:

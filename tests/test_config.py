@@ -151,9 +151,8 @@ def test_plc_handshake_section(plugins, tmp_path):
     cfg = load_config(write(tmp_path, "plc:\n  handshake: {request_timeout_ms: 800, watchdog_ms: 3000}\n"))
     assert cfg.plc.handshake.request_timeout_ms == 800 and cfg.plc.handshake.watchdog_ms == 3000
     assert default_config().plc.handshake.request_timeout_ms == 500  # shared/spec/plc-interface.md
-    path = write(tmp_path, "plc:\n  handshake:\n    working_range: {depth_max_mm: 9000}\n")
-    assert only_problem(path) == (f"{path}:3: plc.handshake.working_range: "
-                                  f"set the working range at the top-level key `working_range`")
+    path = write(tmp_path, "plc:\n  handshake:\n    working_range: {max_depth_mm: 9000}\n")
+    assert only_problem(path) == f"{path}:3: plc.handshake.working_range: unknown key (not allowed here)"
 
 
 def test_detector_model_path_reaches_the_plugin_options(plugins, tmp_path):

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 from appliance.domain import DetectionRequest, DetectionResult, ResultCode
 from appliance.errors import OperationError
-from appliance.plc.handshake import Actions, Handshake, HandshakeSettings, Job
+from appliance.plc.handshake import Actions, Handshake, HandshakeSettings, Job, WorkingRange
 from appliance.plc.link import PlcLink, RequestBlock, ResponseBlock
 
 log = logging.getLogger(__name__)
@@ -72,6 +72,7 @@ class PlcExchange:
 
     def __init__(self, link: PlcLink, detect: Detect, *, settings: HandshakeSettings | None = None,
                  known_carrier_type: Callable[[int], bool] | None = None, ready: Ready | None = None,
+                 working_range: WorkingRange | None = None,
                  read_timeout_s: float = 0.5, write_timeout_s: float = 1.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.link = link
@@ -83,7 +84,7 @@ class PlcExchange:
         self._write_timeout_s = write_timeout_s
         self._clock = clock
         self.stats = ExchangeStats()
-        self.handshake = Handshake(self.settings, known_carrier_type, now=clock())
+        self.handshake = Handshake(self.settings, known_carrier_type, now=clock(), working_range=working_range)
         self._inbox: deque[tuple[str, object]] = deque()
         self._wake = asyncio.Event()
         self._stop = asyncio.Event()

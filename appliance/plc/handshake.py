@@ -63,34 +63,30 @@ class _Frozen(BaseModel):
 
 
 class WorkingRange(_Frozen):
-    """Expected poses the appliance can serve; a request outside is BAD_REQUEST at once."""
+    """Which expected poses are usable requests at all (top-level config key ``working_range``);
+    a request outside is answered BAD_REQUEST at once."""
 
-    depth_min_mm: float = Field(300.0, description="Smallest usable expected depth, mm.")
-    depth_max_mm: float = Field(6000.0, description="Largest usable expected depth, mm.")
-    offset_min_mm: float = Field(-2000.0, description="Smallest usable expected lateral offset, mm.")
-    offset_max_mm: float = Field(2000.0, description="Largest usable expected lateral offset, mm.")
-    yaw_min_deg: float = Field(-45.0, ge=-180, le=180, description="Smallest usable expected yaw, degrees.")
-    yaw_max_deg: float = Field(45.0, ge=-180, le=180, description="Largest usable expected yaw, degrees.")
+    min_depth_mm: float = Field(500.0, ge=0, description="Smallest expected depth, mm.")
+    max_depth_mm: float = Field(4000.0, gt=0, le=20000, description="Largest expected depth, mm.")
+    max_abs_offset_mm: float = Field(1000.0, ge=0, le=10000, description="Largest |expected offset|, mm.")
+    max_abs_yaw_deg: float = Field(30.0, ge=0, le=180, description="Largest |expected yaw|, degrees.")
 
     @model_validator(mode="after")
     def _ordered(self) -> WorkingRange:
-        for name in ("depth", "offset", "yaw"):
-            unit = "deg" if name == "yaw" else "mm"
-            lo, hi = getattr(self, f"{name}_min_{unit}"), getattr(self, f"{name}_max_{unit}")
-            if not lo < hi:
-                raise ValueError(f"{name}_min_{unit} ({lo:g}) must be below {name}_max_{unit} ({hi:g})")
+        if self.min_depth_mm >= self.max_depth_mm:
+            raise ValueError(f"min_depth_mm ({self.min_depth_mm:g}) must be below max_depth_mm ({self.max_depth_mm:g})")
         return self
 
-    def problem(self, pose: Pose) -> str | None:
-        """Why ``pose`` is unusable, or None."""
-        checks = (("expected_depth", pose.depth_mm, self.depth_min_mm, self.depth_max_mm, "mm"),
-                  ("expected_offset", pose.offset_mm, self.offset_min_mm, self.offset_max_mm, "mm"),
-                  ("expected_yaw", pose.yaw_deg, self.yaw_min_deg, self.yaw_max_deg, "deg"))
-        for name, value, lo, hi, unit in checks:
-            if not math.isfinite(value):
-                return f"{name} is {value}"
-            if not lo <= value <= hi:
-                return f"{name} {value:g} {unit} is outside the working range {lo:g}..{hi:g} {unit}"
+    def problem(self, expected: Pose) -> str | None:
+        """Why ``expected`` is not a usable request, or None when it is."""
+        if not expected.is_finite():
+            return "expected pose is not a finite number"
+        if not self.min_depth_mm <= expected.depth_mm <= self.max_depth_mm:
+            return f"expected depth {expected.depth_mm:g} mm outside {self.min_depth_mm:g}..{self.max_depth_mm:g} mm"
+        if abs(expected.offset_mm) > self.max_abs_offset_mm:
+            return f"expected offset {expected.offset_mm:g} mm beyond ±{self.max_abs_offset_mm:g} mm"
+        if abs(expected.yaw_deg) > self.max_abs_yaw_deg:
+            return f"expected yaw {expected.yaw_deg:g} deg beyond ±{self.max_abs_yaw_deg:g} deg"
         return None
 
 
@@ -110,8 +106,6 @@ class HandshakeSettings(_Frozen):
         10.0, ge=0, le=10_000,
         description="Continuous mode: a detection starts at least this long after the previous one started, "
                     "so a pipeline that answers at once (e.g. with an error) cannot flood the PLC, ms.")
-    working_range: WorkingRange = Field(
-        default_factory=WorkingRange, description="Expected poses that are served; others get BAD_REQUEST.")
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,8 +157,10 @@ class Handshake:
     """The appliance's side of the exchange; see the module docstring for the rules."""
 
     def __init__(self, settings: HandshakeSettings | None = None,
-                 known_carrier_type: Callable[[int], bool] | None = None, *, now: float = 0.0) -> None:
+                 known_carrier_type: Callable[[int], bool] | None = None, *, now: float = 0.0,
+                 working_range: WorkingRange | None = None) -> None:
         self.settings = settings or HandshakeSettings()
+        self.working_range = working_range or WorkingRange()
         self._known = known_carrier_type or (lambda code: True)
         self._timeout_s = self.settings.request_timeout_ms / 1000.0
         self._watchdog_s = self.settings.watchdog_ms / 1000.0
@@ -225,10 +221,10 @@ class Handshake:
         """The immediate answer a request gets because it is unusable, or None when it is usable."""
         pose = request.expected
         if not pose.is_finite():
-            return ResultCode.BAD_REQUEST, self.settings.working_range.problem(pose) or "expected pose not finite"
+            return ResultCode.BAD_REQUEST, self.working_range.problem(pose) or "expected pose not finite"
         if not self._known(request.carrier_type):
             return ResultCode.UNKNOWN_CARRIER_TYPE, f"carrier_type {request.carrier_type} is not in the catalogue"
-        problem = self.settings.working_range.problem(pose)
+        problem = self.working_range.problem(pose)
         if problem:
             return ResultCode.BAD_REQUEST, problem
         return None

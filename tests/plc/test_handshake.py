@@ -310,11 +310,18 @@ def test_shutdown_answers_pending_request_and_clears_ready():
     assert not r.status & (StatusBits.READY | StatusBits.BUSY)
 
 
+def test_working_range_answers_bad_request():
+    hs = Handshake(HandshakeSettings(), working_range=WorkingRange(min_depth_mm=800, max_depth_mm=3000), now=0.0)
+    a = hs.on_request(request(3, depth=3100.0), 0.0)
+    assert a.write.result_code == ResultCode.BAD_REQUEST and a.start is None
+    assert hs.on_request(request(4, depth=2900.0), 0.1).start is not None
+
+
 def test_settings_are_strict_and_documented():
     with pytest.raises(pydantic.ValidationError):
         HandshakeSettings(request_timeout_ms=500, bogus=1)
     with pytest.raises(pydantic.ValidationError):
-        WorkingRange(depth_min_mm=2000, depth_max_mm=1000)
+        WorkingRange(min_depth_mm=2000, max_depth_mm=1000)
     with pytest.raises(pydantic.ValidationError):
         HandshakeSettings(request_timeout_ms=0)
     for model in (HandshakeSettings, WorkingRange):
