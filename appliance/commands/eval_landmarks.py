@@ -124,8 +124,14 @@ def evaluate(args: argparse.Namespace) -> dict:
             "mean_passes": float(np.mean(passes[name])),
         }
     if bench_samples:
-        for name, det in dets.items():
+        # one session alive at a time: idle worker threads of another session must not share the cores
+        for det in dets.values():
+            det.unload()
+        dets.clear()
+        for name, path in models.items():
+            det = _detector(path, args)
             result["models"][name]["bench_ms"] = _bench(det, bench_samples)
+            det.unload()
     result["machine"] = {"cpu": _cpu_name(), "threads": args.threads, "python": platform.python_version()}
     result["about"] = args.about
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
