@@ -14,6 +14,7 @@ import dataclasses
 import json
 import logging
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -135,7 +136,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     result["machine"] = {"cpu": _cpu_name(), "threads": args.threads, "python": platform.python_version()}
     result["about"] = args.about
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
-    result["command"] = "carrier-appliance " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
+    result["command"] = "carrier-appliance " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shlex
 import shutil
 import sys
 import time
@@ -101,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
     catalogue = load_catalogue(args.catalogue)
     train_sets = [_split(d, "train") for d in args.datasets]
     val_sets = [_split(d, "val") for d in args.val]
-    provenance: dict = {"command": " ".join(["carrier-appliance", *sys.argv[1:]]) if sys.argv[1:2] == ["train"]
+    provenance: dict = {"command": shlex.join(["carrier-appliance", *sys.argv[1:]]) if sys.argv[1:2] == ["train"]
                         else "carrier-appliance train"}
     if args.generate:
         from appliance.synth.generator import generate
