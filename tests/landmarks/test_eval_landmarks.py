@@ -6,7 +6,6 @@ import json
 import re
 
 import numpy as np
-import pytest
 
 from appliance.cli import main
 from appliance.domain import Pose
