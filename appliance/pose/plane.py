@@ -33,6 +33,7 @@ class LineFit:
     n_points: int
     n_inliers: int
     inlier_mask: np.ndarray
+    n_clusters: int = 0     # noise clusters behind the cluster-robust covariance (0: independent noise)
 
     @property
     def inlier_share(self) -> float:
@@ -126,6 +127,7 @@ def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray, clusters:
     rms = float(math.sqrt((r * r).mean()) / math.sqrt(1 + b * b))
     var_a = s2 / W
     var_b = s2 / Syy if Syy > 0 else math.inf
+    nc = 0
     if clusters is not None and m > 8:
         # Cluster-robust sandwich: score sums per cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal.
         _, cid = np.unique(clusters[inl], return_inverse=True)
@@ -137,4 +139,4 @@ def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray, clusters:
             var_a = max(var_a, float((g0 * g0).sum()) * corr / (W * W))
             if Syy > 0:
                 var_b = max(var_b, float((g1 * g1).sum()) * corr / (Syy * Syy))
-    return LineFit(x0, y0, a, b, var_a, var_b, rms, int(x.size), int(m), inl)
+    return LineFit(x0, y0, a, b, var_a, var_b, rms, int(x.size), int(m), inl, nc if nc >= 3 else 0)

@@ -90,6 +90,20 @@ def _quad_problem(pts: np.ndarray, min_area: float) -> str | None:
     return None
 
 
+def student_t_multiplier(z: float, dof: float) -> float:
+    """The Student-t quantile (``dof`` degrees of freedom) with the tail probability of the normal
+    quantile ``z``: how many estimated sigmas give the confidence that ``z`` true sigmas would.
+    Cornish-Fisher expansion: within 3 % of the exact quantile from 10 degrees of freedom on
+    (z = 3: 3.96 for 10, exact 4.09), lower by up to 12 % below that, still far above z."""
+    nu = max(float(dof), 1.0)
+    z2 = z * z
+    g1 = (z2 + 1.0) * z / 4.0
+    g2 = ((5.0 * z2 + 16.0) * z2 + 3.0) * z / 96.0
+    g3 = (((3.0 * z2 + 19.0) * z2 + 17.0) * z2 - 15.0) * z / 384.0
+    g4 = ((((79.0 * z2 + 776.0) * z2 + 1482.0) * z2 - 1920.0) * z2 - 945.0) * z / 92160.0
+    return z + g1 / nu + g2 / nu ** 2 + g3 / nu ** 3 + g4 / nu ** 4
+
+
 def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySettings,
           envelope: EnvelopeLike) -> Verdict:
     conf = np.asarray(landmarks.confidence, dtype=float)
@@ -165,10 +179,14 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     # Honest uncertainty: every element well inside its tolerance.
     tol = tolerance_of(est, pose.depth_mm)
     u = v.uncertainty_sigmas
-    for name, sd, t, unit in (("depth", sigma.depth_mm, tol[0], "mm"), ("offset", sigma.offset_mm, tol[1], "mm"),
-                              ("yaw", sigma.yaw_deg, tol[2], "deg")):
-        if not (u * sd <= t):
-            fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {u:g} > tolerance {t:.2f} {unit}")
+    # Depth and yaw come from the plane fit, whose covariance rests on a few noise clusters when the
+    # face is small or far: its standardised error then has Student-t tails, not normal ones.
+    u_plane = student_t_multiplier(u, plane.n_clusters - 2) if plane is not None and plane.n_clusters else u
+    for name, sd, t, unit, k in (("depth", sigma.depth_mm, tol[0], "mm", u_plane),
+                                 ("offset", sigma.offset_mm, tol[1], "mm", u),
+                                 ("yaw", sigma.yaw_deg, tol[2], "deg", u_plane)):
+        if not (k * sd <= t):
+            fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}")
 
     # A second carrier beside it that answers the request as well.
     ex = np.array([expected.depth_mm, expected.offset_mm])
