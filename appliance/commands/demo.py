@@ -38,12 +38,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="play this recording instead of the synthetic camera; true poses come from its "
                         ".gt.jsonl when it has one, and the requests logged in its .requests.jsonl (from "
                         "`record` or a recording service) are replayed at their times when it has one")
-    p.add_argument("--single", type=int, default=8, help="single-shot requests (default 8)")
-    p.add_argument("--continuous", type=int, default=2, help="continuous requests (default 2)")
+    p.add_argument("--single", type=int, default=12, help="single-shot requests (default 12)")
+    p.add_argument("--continuous", type=int, default=4, help="continuous requests (default 4)")
     p.add_argument("--continuous-s", type=float, default=0.5,
                    help="how long each continuous request is held, seconds (default 0.5). The synthetic "
-                        "vehicle drives at about 0.4 m/s and a request keeps its expected pose, so after "
-                        "about 200 mm (the envelope) the answers turn OUT_OF_RANGE, as they should")
+                        "vehicle drives at about 0.4 m/s and the simulated PLC keeps the expected pose (a real "
+                        "PLC updates it from odometry, see docs/plc-integration.md), so after about 200 mm "
+                        "(the envelope) the answers turn OUT_OF_RANGE, as they should")
     p.add_argument("--gap-s", type=float, default=0.4, help="pause between requests, seconds (the vehicle moves on)")
     p.add_argument("--landmarks", choices=("model", "oracle"), default="model",
                    help="model: the configured detector (the product); oracle: ground-truth corners, "
@@ -51,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # The synthetic scene of the demo on built-in defaults: one approach per carrier type, 2.4 m to 1.4 m.
-DEMO_SCENE = {"frames_per_approach": 30, "start_depth_mm": 2400.0, "end_depth_mm": 1400.0}
+DEMO_SCENE = {"frames_per_approach": 40, "start_depth_mm": 2400.0, "end_depth_mm": 1400.0}
 
 
 @dataclass
@@ -219,6 +220,11 @@ def _row(r, req, results, truth, catalogue) -> dict:
                  f"{max(abs(e.offset_mm) for e in errors):.1f} mm / {max(abs(e.yaw_deg) for e in errors):.2f}°"
                  if errors else "")
         extra = f"\n{'':>4} {len(results)} results ({fps:.1f}/s), {len(errors)} valid{worst}"
+        # The row shows the last valid result beside the truth of its own frame (the PLC's last
+        # read may lie a frame before or after it).
+        last_valid = next(((res, fn) for res, fn in reversed(results) if res.valid), None)
+        if last_valid is not None:
+            measured, true = last_valid[0].pose, truth(last_valid[1])
     elif measured is not None and true is not None:
         errors.append(measured.minus(true))
     proc = f"{block.processing_ms / 10:5.1f}" if block is not None and block.processing_ms else f"{'-':>5}"
