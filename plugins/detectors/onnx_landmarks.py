@@ -48,8 +48,10 @@ class Options(BaseModel):
     border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
                                    "the crop size of its border is re-run centred on its prediction.")
     intra_op_threads: int = Field(2, ge=1, le=64, description="onnxruntime threads within an operator (2-core PC: 2).")
-    spin_wait: bool = Field(True, description="onnxruntime worker threads spin briefly for work instead of "
-                            "sleeping: lower latency, more CPU while inferring.")
+    spin_wait: bool = Field(False, description="onnxruntime worker threads spin briefly for work instead of "
+                            "sleeping: a faster detector alone, but in the service the spinning takes the CPU "
+                            "that pose estimation, camera and PLC need (bench: pipeline p50 15.4 ms with, 10.7 "
+                            "without).")
     warmup_runs: int = Field(5, ge=0, le=100, description="Inference runs on a blank input at load().")
     check_hash: bool = Field(True, description="Refuse a model whose sha256 differs from its sidecar's.")
 
@@ -80,7 +82,7 @@ class OnnxLandmarkDetector(LandmarkDetector):
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         # spinning workers answer the many small operators of this network without a wake-up each
-        # time (1.9 -> 1.2 ms a pass on 2 cores); turn it off where the cores are shared with other work
+        # time (1.9 -> 1.2 ms a pass on 2 cores alone), but in the service they starve the other stages
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if o.spin_wait else "0")
         try:
             session = ort.InferenceSession(str(o.model_path), so, providers=["CPUExecutionProvider"])
