@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections import deque
@@ -13,6 +14,8 @@ import numpy as np
 from appliance.domain import RGBDFrame
 from appliance.errors import OperationError, PluginUnavailable
 from appliance.geometry import CameraIntrinsics
+
+log = logging.getLogger(__name__)
 
 
 def import_rs() -> Any:
@@ -41,6 +44,18 @@ def bury(*objects: Any) -> None:
         _GRAVE.append((now, objects))
         while _GRAVE and now - _GRAVE[0][0] > _GRAVE_S:
             _GRAVE.popleft()
+
+
+def stop_and_bury(pipe: Any, *keep_alive: Any) -> None:
+    """Stop a pipeline (errors logged, not raised) and keep it and the objects that must
+    outlive it (profile, config, player) alive for a while (see ``bury``). Callers drop their
+    processing blocks first: a held frame that outlives its device crashes librealsense."""
+    if pipe is not None:
+        try:
+            pipe.stop()
+        except RuntimeError as exc:
+            log.debug("stopping a RealSense pipeline: %s", exc)
+    bury(pipe, *keep_alive)
 
 
 def depth_scale_mm(units_m: float) -> float:

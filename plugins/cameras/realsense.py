@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from appliance.camera import CameraSource
 from appliance.domain import RGBDFrame
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
-from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs
+from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, stop_and_bury
 
 log = logging.getLogger(__name__)
 
@@ -215,12 +215,7 @@ class RealSenseCamera(CameraSource):
         # Blocks first: a held frame that outlives its device crashes librealsense.
         self._align, self._filters = None, []
         pipe, self._pipe = self._pipe, None
-        if pipe is not None:
-            try:
-                pipe.stop()
-            except RuntimeError as exc:
-                log.debug("stopping the RealSense pipeline: %s", exc)
-        bury(pipe, self._profile)
+        stop_and_bury(pipe, self._profile)
         self._profile = None
 
     async def close(self) -> None:

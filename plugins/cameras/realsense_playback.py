@@ -25,7 +25,7 @@ from appliance.errors import ApplianceError, InitialisationError, OperationError
 from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_truth_path,
                                  read_recording_ground_truth)
 from plugins.cameras._common import Pacer
-from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs, is_aligned
+from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs, is_aligned, stop_and_bury
 from plugins.cameras.realsense import FilterOptions, build_filter_chain
 
 log = logging.getLogger(__name__)
@@ -142,12 +142,7 @@ class RealSensePlaybackCamera(CameraSource):
         # Blocks first: a held frame that outlives its playback device crashes librealsense.
         self._align, self._filters = None, []
         pipe, self._pipe = self._pipe, None
-        if pipe is not None:
-            try:
-                pipe.stop()
-            except RuntimeError as exc:
-                log.debug("stopping the playback pipeline: %s", exc)
-        bury(pipe, self._player, self._profile, self._config)
+        stop_and_bury(pipe, self._player, self._profile, self._config)
         self._player = self._profile = self._config = None
 
     async def close(self) -> None:
