@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, help="evaluate at most this many frames")
     p.add_argument("--max-passes", type=int, default=3, help="detector passes (1: first pass only)")
     p.add_argument("--refine-passes", type=int, default=1, help="refinement passes after the first (0: none)")
-    p.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
+    p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads (default 1, as the service)")
     p.add_argument("--bench", type=int, default=0, metavar="N",
                    help="also time detect() on N frames, each 20 times after warm-up (batch 1)")
     p.add_argument("--json", type=Path, help="write all figures to this file")

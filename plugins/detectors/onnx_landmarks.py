@@ -47,7 +47,9 @@ class Options(BaseModel):
                                      "below this is re-run centred on its prediction.")
     border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
                                    "the crop size of its border is re-run centred on its prediction.")
-    intra_op_threads: int = Field(2, ge=1, le=64, description="onnxruntime threads within an operator (2-core PC: 2).")
+    intra_op_threads: int = Field(1, ge=1, le=64, description="onnxruntime threads within an operator. 1 on a 2-core "
+                                  "PC: the network's operators are too small to split (4.4 ms a frame alone with 1, "
+                                  "4.8 with 2), and the second core stays free for camera, PLC and pose.")
     spin_wait: bool = Field(False, description="onnxruntime worker threads spin briefly for work instead of "
                             "sleeping: a faster detector alone, but in the service the spinning takes the CPU "
                             "that pose estimation, camera and PLC need (bench: pipeline p50 15.4 ms with, 10.7 "
