@@ -166,7 +166,8 @@ async def _single(args, service, side, obs: Observed) -> int:
         arrived, frame_ts = obs.arrived[rid], obs.frame_ts[rid]
         rows.append({"total": (t_done - t0) * 1000, "poll": (arrived - t0) * 1000,
                      "frame_wait": (frame_ts - arrived) * 1000, "capture_to_seen": (t_done - frame_ts) * 1000,
-                     "code": answer.result_code, "stages": obs.first[rid].stage_ms})
+                     "code": answer.result_code, "stages": obs.first[rid].stage_ms,
+                     "processed": obs.first[rid].processing_ms})
         await asyncio.sleep(random.uniform(0.0, 1.0 / BENCH_FPS))  # decorrelate from the frame phase
     ok = [r for r in rows if r is not None]
     if not ok:
@@ -180,6 +181,9 @@ async def _single(args, service, side, obs: Observed) -> int:
     print(f"  {'frame wait (not counted)':32}{_pct([r['frame_wait'] for r in ok])}")
     print(f"  {'frame captured -> PLC sees DONE':32}{_pct([r['capture_to_seen'] for r in ok])}")
     print(f"  {'PLC writes -> PLC sees DONE':32}{_pct([r['total'] for r in ok])}   (all included)")
+    print(f"  {'frame captured -> pipeline start':32}"
+          f"{_pct([r['processed'] - r['stages'].get('total', 0.0) for r in ok])}")
+    print(f"  {'pipeline end -> PLC sees DONE':32}{_pct([r['capture_to_seen'] - r['processed'] for r in ok])}")
     for stage in ("landmarks", "pose", "validity", "total"):
         vals = [r["stages"][stage] for r in ok if stage in r["stages"]]
         if vals:
