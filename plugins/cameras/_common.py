@@ -24,6 +24,20 @@ class Pacer:
     def reset(self) -> None:
         self._last_due = self._pending_due = None
 
+    def sleep_until_near_due(self, interval_s: float, lead_s: float, deadline: float) -> None:
+        """Sleep until ``lead_s`` before the next frame would be due, if that is later than now.
+
+        A source that reads and converts its next frame only then, rather than right after
+        delivering the last one, does that work while the consumer is idle instead of
+        while it processes the frame just delivered (which is what a live camera does too).
+        """
+        if self._last_due is None or self._pending_due is not None:
+            return
+        wake = min(self._last_due + max(interval_s, 0.0) - lead_s, deadline)
+        now = time.monotonic()
+        if wake > now:
+            time.sleep(wake - now)
+
     def wait(self, interval_s: float, deadline: float) -> bool:
         """Sleep until the next frame is due (``interval_s`` after the last one).
 

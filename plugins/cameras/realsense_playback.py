@@ -30,6 +30,9 @@ from plugins.cameras.realsense import FilterOptions, build_filter_chain
 
 log = logging.getLogger(__name__)
 
+# Real time: the next frame is read and converted this long before it is due, not right after the
+# last delivery, when the service is processing that frame (a live camera converts on arrival too).
+_READ_LEAD_S = 0.004
 _POLL_MS = 50  # slice of a blocking wait, so the end of the recording is noticed
 
 
@@ -173,6 +176,11 @@ class RealSensePlaybackCamera(CameraSource):
             if not self._open:
                 raise OperationError(f"camera {self.key}: not open")
             if self._pending is None:
+                if self.options.real_time:
+                    self._pacer.sleep_until_near_due(self._pending_interval_s, _READ_LEAD_S, deadline)
+                    if time.monotonic() >= deadline:
+                        raise OperationTimeout(f"camera {self.key}: next frame not due within "
+                                               f"{timeout_s * 1000:.0f} ms")
                 self._pending = self._read(deadline)
             if self.options.real_time and not self._pacer.wait(self._pending_interval_s, deadline):
                 raise OperationTimeout(f"camera {self.key}: next frame not due within {timeout_s * 1000:.0f} ms")
