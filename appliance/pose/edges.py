@@ -77,6 +77,19 @@ def refine_edges(
     return out[0], out[1]
 
 
+def _plane_depth_grid(view: ViewGeometry, U: np.ndarray, rows: np.ndarray, normal_xy: np.ndarray,
+                      rho: float) -> np.ndarray:
+    """``view.plane_depth`` on the (rows, columns) search grid: the ray denominator is linear in
+    u and v, so one row term and one column term (the search runs once per edge per frame)."""
+    k = view.intrinsics
+    n = np.array([normal_xy[0], normal_xy[1], 0.0])
+    m = view.vehicle_from_camera.R.T @ n
+    num = rho - float(n @ view.centre)
+    row_term = m[1] * (rows.astype(np.float64) - k.cy) / k.fy + m[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return num / ((m[0] / k.fx) * (U - k.cx) + row_term[:, None])
+
+
 def _edge(frame: RGBDFrame, view: ViewGeometry, H: np.ndarray, y_edge: float, z_lo: float, z_hi: float,
           side: int, normal_xy: np.ndarray, rho: float, mm_per_px: float, p: EdgeParams) -> EdgeFit | None:
     img_h, img_w = frame.depth.shape
@@ -97,8 +110,8 @@ def _edge(frame: RGBDFrame, view: ViewGeometry, H: np.ndarray, y_edge: float, z_
     V = np.broadcast_to(rows[:, None], U.shape)
     in_img = (U >= 0) & (U < img_w)
     Uc = np.clip(U, 0, img_w - 1)
-    z = frame.depth[V, Uc].astype(np.float64) * frame.depth_scale_mm
-    zp = view.plane_depth(Uc.astype(np.float64), V.astype(np.float64), normal_xy, rho)
+    z = frame.depth[V, Uc] * frame.depth_scale_mm
+    zp = _plane_depth_grid(view, Uc, rows, normal_xy, rho)
     on = in_img & (z > 0) & (np.abs(z - zp) < p.on_plane_mm)
     off = in_img & ~on
     if side < 0:  # right edge: the outside lies at larger u; mirror so outside is always at small index

@@ -66,6 +66,8 @@ class PoseEstimator:
     def __init__(self, settings: PoseSettings | None = None, validity: ValiditySettings | None = None) -> None:
         self.settings = settings or PoseSettings()
         self.validity = validity or ValiditySettings()
+        s = self.settings
+        self._pair_draws = np.random.default_rng(s.random_seed).random((s.plane_ransac_iterations, 2))
 
     def noise_mm(self, z_mm: float) -> float:
         return self.settings.depth_noise_at_1m_mm * (z_mm / 1000.0) ** 2
@@ -126,10 +128,11 @@ class PoseEstimator:
         est.plane_noise_mm = self.noise_mm(z_med)
         inlier = max(s.plane_inlier_distance_mm, s.plane_inlier_sigmas * est.plane_noise_mm)
         block = max(s.depth_noise_correlation_px, 1.0)
-        clusters = (us // block).astype(np.int64) * 100003 + (vs // block).astype(np.int64)
-        rng = np.random.default_rng(s.random_seed)
-        line = fit_face_line(P[:, 0], P[:, 1], d, inlier_mm=inlier, iterations=s.plane_ransac_iterations,
-                             rng=rng, clusters=clusters)
+        bu = (us // block).astype(np.int64)
+        bv = (vs // block).astype(np.int64)
+        clusters = (bu - bu.min()) * int(bv.max() - bv.min() + 1) + (bv - bv.min())
+        line = fit_face_line(P[:, 0], P[:, 1], d, inlier_mm=inlier, pair_draws=self._pair_draws,
+                             clusters=clusters)
         est.plane = line
         if line is None:
             est.failure = "no face plane in the depth at the landmarks"

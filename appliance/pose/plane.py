@@ -62,23 +62,26 @@ class LineFit:
 
 
 def fit_face_line(
-    x: np.ndarray, y: np.ndarray, z_cam: np.ndarray, *, inlier_mm: float, iterations: int,
-    rng: np.random.Generator, clusters: np.ndarray | None = None, max_hypothesis_points: int = 600,
+    x: np.ndarray, y: np.ndarray, z_cam: np.ndarray, *, inlier_mm: float, pair_draws: np.ndarray,
+    clusters: np.ndarray | None = None, max_hypothesis_points: int = 600,
 ) -> LineFit | None:
     """Fit the face line to vehicle-frame points (x, y) whose camera depth is ``z_cam``.
 
-    ``inlier_mm``: distance (along x) that counts as on the plane. ``clusters``: an id per
-    point (image blocks about one noise-correlation length wide); stereo depth noise is
-    spatially correlated (block matching), so the covariance is the cluster-robust
-    (sandwich) one whenever that is larger than the independent-noise one. None when there
-    are too few points or no hypothesis is supported.
+    ``inlier_mm``: distance (along x) that counts as on the plane. ``pair_draws``: one row
+    of two uniform [0, 1) numbers per RANSAC hypothesis, picking its point pair (drawn once
+    by the caller: the same frame gives the same fit, without seeding a generator per frame).
+    ``clusters``: a small non-negative integer id per point (image blocks about one
+    noise-correlation length wide); stereo depth noise is spatially correlated (block
+    matching), so the covariance is the cluster-robust (sandwich) one whenever that is
+    larger than the independent-noise one. None when there are too few points or no
+    hypothesis is supported.
     """
     n = x.size
     if n < 8:
         return None
     w = (1000.0 / np.maximum(z_cam, 1.0)) ** 4
     # Hypotheses from random point pairs, scored on a subsample (same result, bounded cost).
-    idx = rng.integers(0, n, size=(iterations, 2))
+    idx = np.minimum((pair_draws * n).astype(np.int64), n - 1)
     dy = y[idx[:, 0]] - y[idx[:, 1]]
     good = np.abs(dy) > 1e-3 * (np.ptp(y) + 1.0)
     if not good.any():
@@ -130,11 +133,12 @@ def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray, clusters:
     nc = 0
     if clusters is not None and m > 8:
         # Cluster-robust sandwich: score sums per cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal.
-        _, cid = np.unique(clusters[inl], return_inverse=True)
-        nc = int(cid.max()) + 1
-        if nc >= 3:
-            g0 = np.bincount(cid, weights=ws * r, minlength=nc)
-            g1 = np.bincount(cid, weights=ws * r * dy, minlength=nc)
+        cid = clusters[inl]
+        nc = int(np.count_nonzero(np.bincount(cid)))
+        if nc >= 3:  # empty cluster ids add nothing to the sums
+            wr = ws * r
+            g0 = np.bincount(cid, weights=wr)
+            g1 = np.bincount(cid, weights=wr * dy)
             corr = nc / (nc - 2.0)
             var_a = max(var_a, float((g0 * g0).sum()) * corr / (W * W))
             if Syy > 0:

@@ -59,7 +59,7 @@ def test_plane_fit_recovers_yaw_and_depth_of_noisy_points():
     x = 2000.0 - s * math.sin(yaw) + rng.normal(0, 8.0, s.size)
     y = 50.0 + s * math.cos(yaw)
     x[:600] += rng.uniform(100, 900, 600)  # holes: background behind the face
-    fit = fit_face_line(x, y, np.full(s.size, 2000.0), inlier_mm=25.0, iterations=64, rng=rng)
+    fit = fit_face_line(x, y, np.full(s.size, 2000.0), inlier_mm=25.0, pair_draws=rng.random((64, 2)))
     assert fit is not None
     assert abs(math.degrees(fit.yaw_rad) - 7.0) < 0.1
     assert abs(fit.x_at(50.0) - 2000.0) < 1.0
