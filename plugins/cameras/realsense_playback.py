@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 # Real time: the next frame is read and converted this long before it is due, not right after the
 # last delivery, when the service is processing that frame (a live camera converts on arrival too).
 _READ_LEAD_S = 0.004
-_POLL_MS = 50  # slice of a blocking wait, so the end of the recording is noticed
+_POLL_MS = 5  # slice of a blocking wait, so the end of the recording is noticed soon
 
 
 class Options(BaseModel):
@@ -79,6 +79,13 @@ class RealSensePlaybackCamera(CameraSource):
         self.recording_gt: RecordingGroundTruth | None = None
         self.loops = 0
         self.frames_read = 0
+        # Looping: the recording's last frame number, learnt at the end of the first pass. After
+        # delivering it the next pass starts at once instead of after the player has run dry at the
+        # end of the file, so later loops cost no more than one frame period.
+        self._last_frame_number: int | None = None
+        self._max_frame_number = -1
+        self._loop_next = False
+        self.ran_dry = 0  # passes that ended with the player at the end of the file (looping: the first only)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -176,6 +183,9 @@ class RealSensePlaybackCamera(CameraSource):
             if not self._open:
                 raise OperationError(f"camera {self.key}: not open")
             if self._pending is None:
+                if self._loop_next:
+                    self._loop_next = False
+                    self._restart_loop()
                 if self.options.real_time:
                     self._pacer.sleep_until_near_due(self._pending_interval_s, _READ_LEAD_S, deadline)
                     if time.monotonic() >= deadline:
@@ -185,8 +195,21 @@ class RealSensePlaybackCamera(CameraSource):
             if self.options.real_time and not self._pacer.wait(self._pending_interval_s, deadline):
                 raise OperationTimeout(f"camera {self.key}: next frame not due within {timeout_s * 1000:.0f} ms")
             frame, self._pending = self._pending, None
+            self._loop_next = self.options.loop and self._last_frame_number is not None \
+                and frame.frame_number >= self._last_frame_number
         frame.timestamp_s = time.monotonic()
         return frame
+
+    def _restart_loop(self) -> None:
+        self._stop_pipeline()
+        try:
+            self._start_pipeline()
+        except RuntimeError as exc:
+            self._ended = True
+            raise OperationError(f"camera {self.key}: {self.options.path}: restarting the loop failed: "
+                                 f"{exc}") from exc
+        self.loops += 1
+        self._last_ts_ms = None
 
     def _read(self, deadline: float) -> RGBDFrame:
         while True:
@@ -204,18 +227,14 @@ class RealSensePlaybackCamera(CameraSource):
             ok, fs = self._pipe.try_wait_for_frames(_POLL_MS)  # drain what the pipeline still holds
             if ok:
                 return self._convert(fs)
-            self._stop_pipeline()
+            self.ran_dry += 1
+            if self._max_frame_number >= 0 and self._last_frame_number is None:
+                self._last_frame_number = self._max_frame_number
             if not self.options.loop:
+                self._stop_pipeline()
                 self._ended = True
                 continue
-            try:
-                self._start_pipeline()
-            except RuntimeError as exc:
-                self._ended = True
-                raise OperationError(f"camera {self.key}: {self.options.path}: restarting the loop failed: "
-                                     f"{exc}") from exc
-            self.loops += 1
-            self._last_ts_ms = None
+            self._restart_loop()
 
     def _convert(self, fs: Any) -> RGBDFrame:
         frame = frameset_to_rgbd(self._rs, fs, self._align, self._filters)
@@ -226,6 +245,7 @@ class RealSensePlaybackCamera(CameraSource):
             self._pending_interval_s = (ts_ms - self._last_ts_ms) / 1000.0
         self._last_ts_ms = ts_ms
         self.frames_read += 1
+        self._max_frame_number = max(self._max_frame_number, frame.frame_number)
         if self.options.mounting_from_ground_truth:
             gt = self.ground_truth_for(frame.frame_number)
             if gt is not None:

@@ -85,6 +85,16 @@ async def test_contract_open_frame_after_close_twice(kind, recording, dataset):
         await cam.frame_after(time.monotonic(), 1.0)
 
 
+async def test_playback_loops_on_without_a_pause_once_it_knows_the_last_frame(recording, dataset):
+    """The first pass ends when the player runs dry (tens of ms of waiting); later passes restart
+    right after the last frame is delivered, so they cost no more than a frame period."""
+    cam = make_camera("realsense-playback", recording, dataset, real_time=True)
+    async with cam:
+        got = [await cam.frame_after(0.0, 10.0) for _ in range(3 * N + 1)]
+    assert [f.frame_number for f in got] == list(range(N)) * 3 + [0]
+    assert cam.loops == 3 and cam.ran_dry == 1
+
+
 @pytest.mark.parametrize("kind", ["realsense-playback", "dataset"])  # synthetic: the generator's own tests
 async def test_frames_match_what_was_written(kind, recording, dataset):
     cam = make_camera(kind, recording, dataset)
