@@ -13,6 +13,8 @@ import abc
 import asyncio
 from typing import Any, ClassVar
 
+import numpy as np
+
 from appliance.catalogue import CarrierType
 from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
@@ -20,6 +22,9 @@ from appliance.geometry import RigidTransform
 
 class LandmarkDetector(abc.ABC):
     key: ClassVar[str]
+    #: True when ``detect`` takes ``hint=``: where the corners were in a frame moments ago
+    #: (same request), so that it can look there first instead of searching the whole envelope.
+    uses_hint: ClassVar[bool] = False
 
     def __init__(self, options: Any) -> None:
         self.options = options
@@ -36,4 +41,15 @@ class LandmarkDetector(abc.ABC):
     @abc.abstractmethod
     def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
                vehicle_from_camera: RigidTransform) -> Landmarks:
-        """Blocking; landmarks in full-image pixels (u, v), order TL, TR, BR, BL."""
+        """Blocking; landmarks in full-image pixels (u, v), order TL, TR, BR, BL.
+
+        A detector with ``uses_hint`` also takes ``hint``: (4, 2) pixels of the same corners
+        in a recent frame. It is a starting point only; when the corners are not confidently
+        found there, the detector searches as without it."""
+
+    def locate(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
+               vehicle_from_camera: RigidTransform) -> np.ndarray | None:
+        """Blocking; roughly where the corners are, (4, 2) pixels, as a ``hint`` for ``detect`` on a
+        later frame, or None when not confidently found. A detector may skip refinement here."""
+        lm = self.detect(frame, carrier, expected, vehicle_from_camera)
+        return lm.points if np.all(np.asarray(lm.confidence) >= 0.5) else None

@@ -62,12 +62,34 @@ class Pipeline:
         self.paper = PaperPositioner(self.pose_settings)
 
     def process(self, frame: RGBDFrame, request: DetectionRequest,
-                vehicle_from_camera: RigidTransform | None = None) -> DetectionResult:
-        """The result for one request on one frame (blocking; never raises for bad input)."""
-        return self.process_traced(frame, request, vehicle_from_camera).result
+                vehicle_from_camera: RigidTransform | None = None, hint: np.ndarray | None = None) -> DetectionResult:
+        """The result for one request on one frame (blocking; never raises for bad input).
+
+        ``hint``: (4, 2) pixels of the corners in a recent frame for the same request (see
+        ``locate``); a detector with ``uses_hint`` looks there first. The result still comes
+        from this frame alone."""
+        return self.process_traced(frame, request, vehicle_from_camera, hint).result
+
+    def locate(self, frame: RGBDFrame, request: DetectionRequest,
+               vehicle_from_camera: RigidTransform | None = None) -> np.ndarray | None:
+        """Where the corners are in ``frame`` (a frame from before the request, while the one to
+        answer from is awaited): a hint for ``process``, or None when the detector is not sure."""
+        carrier = self.catalogue.by_code(int(request.carrier_type))
+        T = vehicle_from_camera or frame.vehicle_from_camera
+        if carrier is None or T is None or not request.expected.is_finite():
+            return None
+        locate = getattr(self.detector, "locate", None)
+        if locate is None:
+            return None
+        try:
+            points = locate(frame, carrier, request.expected, T)
+        except Exception:  # only a hint: the request itself will report a detector failure
+            log.debug("locate: detector failed", exc_info=True)
+            return None
+        return None if points is None else np.asarray(points, dtype=np.float64)
 
     def process_traced(self, frame: RGBDFrame, request: DetectionRequest,
-                       vehicle_from_camera: RigidTransform | None = None) -> Trace:
+                       vehicle_from_camera: RigidTransform | None = None, hint: np.ndarray | None = None) -> Trace:
         t0 = time.perf_counter()
         stage: dict[str, float] = {}
 
@@ -88,7 +110,10 @@ class Pipeline:
 
         t = time.perf_counter()
         try:
-            landmarks = self.detector.detect(frame, carrier, request.expected, T)
+            if hint is not None and getattr(self.detector, "uses_hint", False):
+                landmarks = self.detector.detect(frame, carrier, request.expected, T, hint=hint)
+            else:
+                landmarks = self.detector.detect(frame, carrier, request.expected, T)
         except Exception as exc:  # any detector failure is this request's INTERNAL_ERROR, not the service's
             log.debug("detector failed", exc_info=True)
             return Trace(done(ResultCode.INTERNAL_ERROR, f"landmark detector failed: {type(exc).__name__}: {exc}"))

@@ -58,6 +58,10 @@ STATUS_SUMMARY_INTERVAL_S = 60.0
 # (a camera decoder, the image writer) runs Python would wait up to that long for the pipeline thread.
 GIL_SWITCH_INTERVAL_S = 0.001
 
+# A frame at most this old when a request arrives, or the last valid continuous result at most this old,
+# tells the detector where to look first (Pipeline.locate / hint); the answer still comes from the new frame.
+HINT_MAX_AGE_S = 0.25
+
 # (request, result, frame or None, arrived_s) after every result, for the demo, bench and tests.
 ResultObserver = Callable[[DetectionRequest, DetectionResult, RGBDFrame | None, float], None]
 
@@ -123,6 +127,9 @@ class Service:
         self._last_logged_id: int | None = None
         self._stop = asyncio.Event()
         self._traced = getattr(self.pipeline, "process_traced", None)  # gives the pose of invalid results too
+        self._uses_hint = bool(getattr(getattr(self.pipeline, "detector", None), "uses_hint", False)
+                               and hasattr(self.pipeline, "locate"))
+        self._track: tuple[tuple[int, int], float, Any] | None = None  # (request key, frame time, corner pixels)
 
     # ----------------------------------------------------------------- lifetime
     def stop(self) -> None:
@@ -329,20 +336,23 @@ class Service:
             self._last_logged_id = request.request_id
             # The log writes and flushes a line: do it in the pipeline thread, in order, off the loop.
             self._executor.submit(self._log_request, request_log, request, arrived_s)  # type: ignore[union-attr]
+        hint, locating = self._hint(request, arrived_s)
         try:
             frame = await self.hub.frame_after(arrived_s, self.config.timeouts.camera_frame_timeout_ms / 1000.0)
-        except OperationTimeout as exc:
+        except (OperationTimeout, OperationError) as exc:
             return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None, arrived_s)
-        except OperationError as exc:
-            return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None, arrived_s)
+        finally:
+            if locating is not None:  # it ran while we waited for the frame; it never raises
+                hint, prior_ms = await locating
         vfc = frame.vehicle_from_camera or self.vehicle_from_camera
+        args = (frame, request, vfc, hint) if self._uses_hint else (frame, request, vfc)
         raw_pose = None
         try:
             if self._traced is not None:
-                trace = await self._in_pipeline_thread(self._traced, frame, request, vfc)
+                trace = await self._in_pipeline_thread(self._traced, *args)
                 result, raw_pose = trace.result, trace.raw_pose
             else:
-                result = await self._in_pipeline_thread(self.pipeline.process, frame, request, vfc)
+                result = await self._in_pipeline_thread(self.pipeline.process, *args)
         except Exception as exc:  # the pipeline should answer, not raise; if it does, this request gets it
             log.debug("pipeline raised", exc_info=True)
             result = DetectionResult(ResultCode.INTERNAL_ERROR, detail=f"pipeline: {type(exc).__name__}: {exc}")
@@ -351,8 +361,41 @@ class Service:
         else:
             self._pipeline_failures = 0
             age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
-            result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms)
+            stage_ms = result.stage_ms if locating is None else {**result.stage_ms, "prior": prior_ms}
+            result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms, stage_ms=stage_ms)
+        self._remember(request, result, frame)
         return self._finish(request, result, frame, arrived_s, vfc, raw_pose)
+
+    def _hint(self, request: DetectionRequest, arrived_s: float) -> tuple[Any, asyncio.Future | None]:
+        """Where the detector should look first: the corners of the last valid result of this continuous
+        request, else (located now, in the pipeline thread, while the frame to answer from is awaited)
+        those in the newest frame on hand, when either is recent."""
+        if not self._uses_hint:
+            return None, None
+        key = (request.request_id, request.carrier_type)
+        if request.continuous and self._track is not None and self._track[0] == key \
+                and arrived_s - self._track[1] <= HINT_MAX_AGE_S:
+            return self._track[2], None
+        latest = self.hub.latest
+        if latest is None or arrived_s - latest.timestamp_s > HINT_MAX_AGE_S:
+            return None, None
+        vfc = latest.vehicle_from_camera or self.vehicle_from_camera
+        return None, asyncio.get_running_loop().run_in_executor(self._executor, self._locate, latest, request, vfc)
+
+    def _locate(self, frame: RGBDFrame, request: DetectionRequest, vfc: RigidTransform) -> tuple[Any, float]:
+        t0 = time.perf_counter()
+        try:
+            points = self.pipeline.locate(frame, request, vfc)
+        except Exception:  # a hint only: never let it fail the request
+            log.debug("locate raised", exc_info=True)
+            points = None
+        return points, (time.perf_counter() - t0) * 1000.0
+
+    def _remember(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame) -> None:
+        if result.valid and result.landmarks is not None:
+            self._track = ((request.request_id, request.carrier_type), frame.timestamp_s, result.landmarks.points)
+        else:
+            self._track = None
 
     def _pipeline_failed(self, request: DetectionRequest, result: DetectionResult) -> None:
         """One INTERNAL_ERROR answers that request; several in a row mean the pipeline is down."""

@@ -47,6 +47,10 @@ class Options(BaseModel):
                                      "below this is re-run centred on its prediction.")
     border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
                                    "the crop size of its border is re-run centred on its prediction.")
+    hint_confidence: float = Field(0.5, ge=0, le=1, description="A pass around where the corners were a moment "
+                                   "ago (continuous updates, or the frame on hand when a request arrives) is kept "
+                                   "when every corner has at least this confidence and none is near its crop's "
+                                   "border; otherwise the detector searches the whole envelope as usual.")
     intra_op_threads: int = Field(1, ge=1, le=64, description="onnxruntime threads within an operator. 1 on a 2-core "
                                   "PC: the network's operators are too small to split (4.4 ms a frame alone with 1, "
                                   "4.8 with 2), and the second core stays free for camera, PLC and pose.")
@@ -60,6 +64,7 @@ class Options(BaseModel):
 
 class OnnxLandmarkDetector(LandmarkDetector):
     key: ClassVar[str] = "onnx"
+    uses_hint: ClassVar[bool] = True
     Options: ClassVar[type[BaseModel]] = Options
 
     def __init__(self, options: Options | dict | None = None) -> None:
@@ -119,7 +124,7 @@ class OnnxLandmarkDetector(LandmarkDetector):
         return points[0].astype(np.float64), confidence[0].astype(np.float64)
 
     def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
-               vehicle_from_camera: RigidTransform) -> Landmarks:
+               vehicle_from_camera: RigidTransform, hint: np.ndarray | None = None) -> Landmarks:
         if self._session is None or self.info is None:
             raise OperationError("landmark detector used before load()")
         o, spec = self.options, self.info.spec
@@ -127,6 +132,38 @@ class OnnxLandmarkDetector(LandmarkDetector):
         color, depth, scale = frame.color, frame.depth, frame.depth_scale_mm
         intr = frame.intrinsics
         ref = pp.reference_depth_mm(carrier, expected, c2v)
+        hint_passes = 0
+        if hint is not None:
+            # Where the corners were moments ago: one refinement-style pass there replaces the
+            # envelope search and the refinement, when it finds them confidently inside its crop.
+            hint = np.asarray(hint, dtype=np.float64)
+            if hint.shape == (4, 2) and np.all(np.isfinite(hint)):
+                crop = pp.refine_crop(hint, spec)
+                pts, conf = self._run(pp.prepare_arrays(color, depth, carrier, ref, crop, hint, spec, scale))
+                if conf.min() >= o.hint_confidence and not pp.near_border(pts, crop, o.border_fraction):
+                    return self._landmarks(crop.to_image(pts), conf, 1)
+                hint_passes = 1  # not there (any more): the search below has its usual pass budget
+        uv, conf, passes = self._search(frame, carrier, expected, c2v, ref, o.refine_passes)
+        return self._landmarks(uv, conf, passes + hint_passes)
+
+    def locate(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
+               vehicle_from_camera: RigidTransform) -> np.ndarray | None:
+        """The search without its refinement pass: where to put the refinement crop in a later
+        frame (``detect(hint=...)``); None when the corners were not confidently found."""
+        if self._session is None or self.info is None:
+            raise OperationError("landmark detector used before load()")
+        c2v = vehicle_from_camera.inverse()
+        ref = pp.reference_depth_mm(carrier, expected, c2v)
+        uv, conf, _ = self._search(frame, carrier, expected, c2v, ref, 0)
+        if not np.all(np.isfinite(uv)) or not conf.min() >= self.options.recrop_confidence:
+            return None
+        return uv
+
+    def _search(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose, c2v: RigidTransform, ref: float,
+                refine_passes: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """Envelope crop, re-centred crops when misplaced beyond it, then ``refine_passes`` tight ones."""
+        o, spec = self.options, self.info.spec
+        color, depth, scale, intr = frame.color, frame.depth, frame.depth_scale_mm, frame.intrinsics
         prior = pp.project_clamped(intr, pp.face_corners_camera(carrier, expected, c2v))
         crop = pp.Crop.around(pp.envelope_box(carrier, expected, c2v, intr, spec), spec.width, spec.height)
         inp = pp.prepare_arrays(color, depth, carrier, ref, crop, prior, spec, scale)
@@ -134,7 +171,7 @@ class OnnxLandmarkDetector(LandmarkDetector):
         uv = crop.to_image(pts)
         passes = 1
         # misplaced beyond what the window covers: look again where the corners seem to be
-        reserve = min(o.refine_passes, o.max_passes - 1)
+        reserve = min(refine_passes, o.max_passes - 1)
         while passes < o.max_passes - reserve and (
                 conf.min() < o.recrop_confidence or pp.near_border(pts, crop, o.border_fraction)):
             crop = pp.recentred_crop(crop, uv)
@@ -142,13 +179,16 @@ class OnnxLandmarkDetector(LandmarkDetector):
             pts, conf = self._run(inp)
             uv = crop.to_image(pts)
             passes += 1
-        for _ in range(min(o.refine_passes, o.max_passes - passes)):
+        for _ in range(min(refine_passes, o.max_passes - passes)):
             crop = pp.refine_crop(uv, spec)
             inp = pp.prepare_arrays(color, depth, carrier, ref, crop, uv, spec, scale)
             pts, conf = self._run(inp)
             uv = crop.to_image(pts)
             passes += 1
+        return uv, conf, passes
+
+    def _landmarks(self, uv: np.ndarray, conf: np.ndarray, passes: int) -> Landmarks:
         self.last_passes = passes
         if not np.all(np.isfinite(uv)):
-            raise OperationError(f"landmark model {o.model_path.name} returned non-finite coordinates")
+            raise OperationError(f"landmark model {self.options.model_path.name} returned non-finite coordinates")
         return Landmarks(uv.astype(np.float64), np.clip(np.nan_to_num(conf, nan=0.0), 0.0, 1.0))

@@ -112,3 +112,40 @@ def test_runtime_path_never_imports_torch(tiny_model, catalogue):
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "IMPORTED []" in proc.stdout
+
+
+@pytest.fixture(scope="module")
+def approach_frame():
+    from appliance.synth.generator import approach_sequence
+
+    return list(approach_sequence(np.random.default_rng(3), "euro_pallet", 2, 30.0,
+                                  start_depth_mm=2000.0, end_depth_mm=1990.0))[1]
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no shipped model yet")
+def test_a_hint_at_the_corners_takes_one_pass_and_one_elsewhere_falls_back_to_the_search(catalogue, approach_frame):
+    s = approach_frame
+    ct = catalogue.get(s.request.carrier_type)
+    truth = np.asarray(s.landmarks_px)
+    det = OnnxLandmarkDetector({"warmup_runs": 0})
+    det.load()
+
+    def err(lm):
+        return float(np.linalg.norm(lm.points - truth, axis=1).mean())
+
+    full = det.detect(s.frame, ct, s.request.expected, s.vehicle_from_camera)
+    search_passes = det.last_passes
+    assert search_passes >= 2 and err(full) < 3.0
+    # where the corners were a frame ago, a couple of pixels off
+    near = det.detect(s.frame, ct, s.request.expected, s.vehicle_from_camera, hint=full.points + 2.0)
+    assert det.last_passes == 1
+    assert err(near) < err(full) + 1.0
+    # a hint beside the carrier: that pass is not confident, the usual search answers
+    away = det.detect(s.frame, ct, s.request.expected, s.vehicle_from_camera, hint=full.points + [0.0, 150.0])
+    assert det.last_passes == search_passes + 1
+    np.testing.assert_allclose(away.points, full.points)
+    # a malformed hint is no hint
+    for bad in (np.full((4, 2), np.nan), np.zeros((3, 2))):
+        lm = det.detect(s.frame, ct, s.request.expected, s.vehicle_from_camera, hint=bad)
+        assert det.last_passes == search_passes
+        np.testing.assert_allclose(lm.points, full.points)

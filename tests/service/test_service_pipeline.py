@@ -83,3 +83,38 @@ async def test_requests_for_what_the_camera_shows_get_true_poses_and_diagnostics
         assert len(names) == 3 and all(n.endswith(("-ok.jpg", "-low_confidence.jpg")) for n in names), names
         status, body = await _http_get(port, "/images/latest.jpg")
         assert status == 200 and body[:2] == b"\xff\xd8"
+
+
+async def test_the_detector_looks_first_where_the_carrier_was():
+    """Single shot: the corners found in the frame on hand (while the next one is awaited) seed the
+    detector; continuous: those of the last valid update do. Either way the answer is one pass."""
+    if not DEFAULT_MODEL_PATH.exists():
+        pytest.skip("the shipped landmark model is not in the tree")
+    config = make_config()
+    camera = small_synthetic_camera(fps=10.0)
+    pipeline = build_pipeline(config, load_catalogue(config.catalogue_dir))
+    seen: list[tuple[bool, dict, int, bool]] = []
+
+    def observe(request, result, frame, arrived):
+        if frame is not None:
+            seen.append((request.continuous, dict(result.stage_ms), pipeline.detector.last_passes, result.valid))
+
+    async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) as (service, plc, _):
+        gt = camera.ground_truth_for(service.hub.latest.frame_number)
+        code = load_catalogue().by_name(gt.request.carrier_type).code
+        await plc.single_shot(code, gt.request.expected)
+        _, stages, passes, _ = seen[-1]
+        assert stages.get("prior", 0.0) > 0.0 and passes == 1
+        n0 = len(seen)
+        await plc.request(code, gt.request.expected, continuous=True)
+        for _ in range(200):
+            await plc.beat()
+            await asyncio.sleep(0.05)
+            if len(seen) >= n0 + 8:
+                break
+        await plc.clear()
+    updates = seen[n0:]
+    assert len(updates) >= 8
+    after_valid = [u for prev, u in zip(updates, updates[1:]) if prev[3]]
+    assert after_valid, "no valid continuous update to track from"
+    assert all("prior" not in stages and passes == 1 for _, stages, passes, _ in after_valid)
