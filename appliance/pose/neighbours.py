@@ -70,25 +70,28 @@ def find_neighbours(frame: RGBDFrame, view: ViewGeometry, fm: FaceModel, normal_
     cam = view.vehicle_from_camera.inverse()
     intr = view.intrinsics
     h, w = frame.depth.shape
+    # Both sides in one set of array operations: rows 0..D-1 walk left of the face, D..2D-1 right.
+    s = np.concatenate([s_left + deltas, s_right - deltas])
+    xy = rho * normal_xy[None, :] + s[:, None] * t[None, :]
+    P = np.concatenate([np.repeat(xy[:, None, :], levels.size, 1),
+                        np.broadcast_to(levels[None, :, None], (s.size, levels.size, 1))], axis=2)
+    pc = P @ cam.R.T + cam.t
+    z_pred = pc[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intr.fx * pc[..., 0] / z_pred + intr.cx
+        v = intr.fy * pc[..., 1] / z_pred + intr.cy
+    inside = (z_pred > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    ui = np.clip(np.rint(np.nan_to_num(u)), 0, w - 1).astype(np.int64)
+    vi = np.clip(np.rint(np.nan_to_num(v)), 0, h - 1).astype(np.int64)
+    zm = frame.depth[vi, ui] * frame.depth_scale_mm
+    Pm = view.points(ui.astype(float), vi.astype(float), zm)
+    near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (Pm[..., 2] > 0.4 * levels[None, :])
+    visible_all = inside.mean(axis=1) > 0.5
+    col_all = near.sum(axis=1) >= max(1, math.ceil(levels.size / 2))
+    D = deltas.size
     found = []
-    for side, s_edge in ((+1, s_left), (-1, s_right)):
-        s = s_edge + side * deltas
-        xy = rho * normal_xy[None, :] + s[:, None] * t[None, :]
-        P = np.concatenate([np.repeat(xy[:, None, :], levels.size, 1),
-                            np.broadcast_to(levels[None, :, None], (s.size, levels.size, 1))], axis=2)
-        pc = P @ cam.R.T + cam.t
-        z_pred = pc[..., 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = intr.fx * pc[..., 0] / z_pred + intr.cx
-            v = intr.fy * pc[..., 1] / z_pred + intr.cy
-        inside = (z_pred > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-        ui = np.clip(np.rint(np.nan_to_num(u)), 0, w - 1).astype(np.int64)
-        vi = np.clip(np.rint(np.nan_to_num(v)), 0, h - 1).astype(np.int64)
-        zm = frame.depth[vi, ui].astype(np.float64) * frame.depth_scale_mm
-        Pm = view.points(ui.astype(float), vi.astype(float), zm)
-        near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (Pm[..., 2] > 0.4 * levels[None, :])
-        visible = inside.mean(axis=1) > 0.5
-        col = near.sum(axis=1) >= max(1, math.ceil(levels.size / 2))
+    for side, s_edge, part in ((+1, s_left, slice(0, D)), (-1, s_right, slice(D, 2 * D))):
+        col, visible = col_all[part], visible_all[part]
         start = np.flatnonzero(col & visible)
         if start.size == 0:
             continue
