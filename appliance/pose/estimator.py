@@ -81,14 +81,15 @@ class PoseEstimator:
         if not np.all(np.isfinite(pts)):
             est.failure = "landmarks are not finite"
             return est
-        est.quad_area_px = _quad_area(pts)
+        est.quad_area_px = quad_area(pts)
         try:
             H = homography(fm.corners_yz(), pts)
             Hinv = np.linalg.inv(H)
         except np.linalg.LinAlgError:
             est.failure = "landmarks are degenerate (no face homography)"
             return est
-        width_px = 0.5 * (np.linalg.norm(pts[1] - pts[0]) + np.linalg.norm(pts[2] - pts[3]))
+        (tl, tr, br, bl) = pts.tolist()
+        width_px = 0.5 * (math.hypot(tr[0] - tl[0], tr[1] - tl[1]) + math.hypot(br[0] - bl[0], br[1] - bl[1]))
         if width_px < 2:
             est.failure = "landmark quadrilateral is too small"
             return est
@@ -196,10 +197,10 @@ def edge_hidden(e: EdgeFit | None) -> bool:
     return e is None or e.rows_searched == 0 or e.hidden_share >= 0.5
 
 
-def _quad_area(p: np.ndarray) -> float:
+def quad_area(p: np.ndarray) -> float:
     """Signed area (shoelace) of TL, TR, BR, BL in image coordinates; positive for the right order."""
-    x, y = p[:, 0], p[:, 1]
-    return float(0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = p.tolist()
+    return 0.5 * ((x0 * y1 - x1 * y0) + (x1 * y2 - x2 * y1) + (x2 * y3 - x3 * y2) + (x3 * y0 - x0 * y3))
 
 
 def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:

@@ -27,14 +27,17 @@ class PnPResult:
 def _project(params: np.ndarray, model: np.ndarray, intr: CameraIntrinsics, cam_from_vehicle: RigidTransform) -> np.ndarray:
     """Corner pixels (K, 4, 2) for K parameter sets (X, Y, psi) at once."""
     P = np.atleast_2d(params)
-    c, s = np.cos(P[:, 2]), np.sin(P[:, 2])
-    xv = c[:, None] * model[None, :, 0] - s[:, None] * model[None, :, 1] + P[:, 0:1]
-    yv = s[:, None] * model[None, :, 0] + c[:, None] * model[None, :, 1] + P[:, 1:2]
-    zv = np.broadcast_to(model[None, :, 2], xv.shape)
-    R, t = cam_from_vehicle.R, cam_from_vehicle.t
-    pc = [R[i, 0] * xv + R[i, 1] * yv + R[i, 2] * zv + t[i] for i in range(3)]
-    z = np.maximum(pc[2], 1.0)
-    return np.stack([intr.fx * pc[0] / z + intr.cx, intr.fy * pc[1] / z + intr.cy], axis=-1)
+    c, s = np.cos(P[:, 2:3]), np.sin(P[:, 2:3])
+    pv = np.empty((P.shape[0], model.shape[0], 3))
+    pv[..., 0] = c * model[:, 0] - s * model[:, 1] + P[:, 0:1]
+    pv[..., 1] = s * model[:, 0] + c * model[:, 1] + P[:, 1:2]
+    pv[..., 2] = model[:, 2]
+    pc = pv @ cam_from_vehicle.R.T + cam_from_vehicle.t
+    z = np.maximum(pc[..., 2], 1.0)
+    uv = np.empty(pc.shape[:-1] + (2,))
+    uv[..., 0] = intr.fx * pc[..., 0] / z + intr.cx
+    uv[..., 1] = intr.fy * pc[..., 1] / z + intr.cy
+    return uv
 
 
 def solve_floor_pnp(

@@ -24,7 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from appliance.domain import Landmarks, Pose, ResultCode
-from appliance.pose.estimator import PoseEstimate, edge_confirmed, edge_hidden
+from appliance.pose.estimator import PoseEstimate, edge_confirmed, edge_hidden, quad_area
 from appliance.pose.settings import ValiditySettings
 
 
@@ -73,18 +73,18 @@ def _confidence(sigma: Pose, tol: tuple[float, float, float], landmark_conf: flo
 
 
 def _quad_problem(pts: np.ndarray, min_area: float) -> str | None:
-    tl, tr, br, bl = pts
+    q = np.asarray(pts, dtype=float).tolist()
+    tl, tr, br, bl = q
     if not (tl[0] < tr[0] and bl[0] < br[0] and tl[1] < bl[1] and tr[1] < br[1]):
         return "landmarks are not in TL, TR, BR, BL order"
     # Convex with consistent (clockwise in image coordinates) turning at every corner.
     cross = []
     for i in range(4):
-        a, b, c = pts[i], pts[(i + 1) % 4], pts[(i + 2) % 4]
+        a, b, c = q[i], q[(i + 1) % 4], q[(i + 2) % 4]
         cross.append((b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]))
     if not all(x > 0 for x in cross):
         return "landmark quadrilateral is not convex"
-    x, y = pts[:, 0], pts[:, 1]
-    area = 0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    area = quad_area(pts)
     if area < min_area:
         return f"landmark quadrilateral is only {area:.0f} px^2"
     return None
