@@ -109,6 +109,22 @@ class Observed:
         self.stream.append((time.monotonic(), result.processing_ms, int(result.code)))
 
 
+def _cpu_ticks() -> tuple[int, int]:
+    """(all, steal) CPU ticks of the machine since boot (/proc/stat): a virtual machine whose host
+    gives its CPU to others shows it as steal, which slows the appliance without any load of its own."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0
+    return sum(fields[:8]), (fields[7] if len(fields) > 7 else 0)
+
+
+def _steal_pct(before: tuple[int, int], after: tuple[int, int]) -> float:
+    total = after[0] - before[0]
+    return 100.0 * (after[1] - before[1]) / total if total > 0 else math.nan
+
+
 def _rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
@@ -146,6 +162,7 @@ async def _wait(side, predicate, timeout_s: float):
 
 
 async def _single(args, service, side, obs: Observed) -> int:
+    ticks0 = _cpu_ticks()
     rows = []
     heartbeat = 0
     for i in range(args.requests):
@@ -197,6 +214,8 @@ async def _single(args, service, side, obs: Observed) -> int:
         name = ResultCode(r["code"]).name
         codes[name] = codes.get(name, 0) + 1
     print("  result codes: " + ", ".join(f"{n} {c}" for c, n in sorted(codes.items())))
+    print(f"  CPU steal during the run: {_steal_pct(ticks0, _cpu_ticks()):.1f} % "
+          f"(time the virtual machine's host gave to others)")
     p50, p99 = np.percentile(r2r, (50, 99))
     print(f"target p50 <= {TARGET_P50_MS:g} ms: {p50:.1f} ms ({'met' if p50 <= TARGET_P50_MS else 'NOT met'}); "
           f"p99 <= {TARGET_P99_MS:g} ms: {p99:.1f} ms ({'met' if p99 <= TARGET_P99_MS else 'NOT met'})")
@@ -221,7 +240,9 @@ async def _continuous(args, service, side, obs: Observed) -> int:
         return 1
     obs.stream.clear()
     print(f"\ncontinuous: one request held {args.duration_s:g} s, camera {BENCH_FPS} fps; a line every {every:g} s")
-    print(f"{'t_s':>7} {'results/s':>9} {'frames/s':>8} {'p50_ms':>7} {'p99_ms':>7} {'max_ms':>7} {'rss_MB':>7}  codes")
+    print(f"{'t_s':>7} {'results/s':>9} {'frames/s':>8} {'p50_ms':>7} {'p99_ms':>7} {'max_ms':>7} {'rss_MB':>7} "
+          f"{'steal_%':>7}  codes")
+    ticks_prev = _cpu_ticks()
     t_start = time.monotonic()
     frames0 = service.hub.frames
     windows = []
@@ -247,10 +268,12 @@ async def _continuous(args, service, side, obs: Observed) -> int:
             rate = len(chunk) / (t - t_prev)
             fps = (service.hub.frames - frames_prev) / (t - t_prev)
             rss = _rss_mb()
+            ticks = _cpu_ticks()
+            steal, ticks_prev = _steal_pct(ticks_prev, ticks), ticks
             p = np.percentile(proc, (50, 99)) if proc else (math.nan, math.nan)
             windows.append((rate, fps, p[0], p[1], rss))
             print(f"{t - t_start:7.0f} {rate:9.1f} {fps:8.1f} {p[0]:7.1f} {p[1]:7.1f} "
-                  f"{max(proc) if proc else math.nan:7.1f} {rss:7.1f}  "
+                  f"{max(proc) if proc else math.nan:7.1f} {rss:7.1f} {steal:7.1f}  "
                   + ", ".join(f"{n} {c}" for c, n in sorted(codes.items())), flush=True)
             frames_prev, t_prev = service.hub.frames, t
             next_report += every
