@@ -105,21 +105,21 @@ class PoseEstimator:
             return est
         stride = max(1, int(math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / s.max_grid_pixels))))
         vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
-        uu, vv = uu.ravel().astype(np.float64), vv.ravel().astype(np.float64)
-        fy, fz = apply_h(Hinv, uu, vv)
-        solid = fm.solid(fy, fz, s.face_mask_margin_px * mm_px)
-        n_solid = int(solid.sum())
-        if n_solid < 8:
+        ui, vi = uu.ravel(), vv.ravel()
+        fy, fz = apply_h(Hinv, ui.astype(np.float64), vi.astype(np.float64))
+        cells = fm.cell_index(fy, fz)  # face-map cell of every grid pixel, for the solid and region lookups
+        pick = np.flatnonzero(fm.solid_at(cells, s.face_mask_margin_px * mm_px))
+        if pick.size < 8:
             est.failure = "no solid face area inside the landmarks"
             return est
-        us, vs, ys, zs = uu[solid], vv[solid], fy[solid], fz[solid]
-        d = frame.depth[vs.astype(np.int64), us.astype(np.int64)].astype(np.float64) * frame.depth_scale_mm
+        d = frame.depth[vi[pick], ui[pick]] * frame.depth_scale_mm
         ok = (d >= s.min_valid_depth_mm) & (d <= s.max_valid_depth_mm)
         est.depth_coverage = float(ok.mean())
-        us, vs, ys, zs, d = us[ok], vs[ok], ys[ok], zs[ok], d[ok]
+        pick, d = pick[ok], d[ok]
         if d.size > s.plane_max_points:
             keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
-            us, vs, ys, zs, d = us[keep], vs[keep], ys[keep], zs[keep], d[keep]
+            pick, d = pick[keep], d[keep]
+        us, vs, cells = ui[pick].astype(np.float64), vi[pick].astype(np.float64), cells[pick]
         est.n_points = int(d.size)
         if d.size < 8:
             est.failure = "too few depth pixels on the face"
@@ -173,7 +173,7 @@ class PoseEstimator:
 
         # Study-style reference regions on the same pixels: a second yaw and depth.
         # (inlier points only: the regions check the plane's yaw and depth against where the solid parts are)
-        reg = fm.region_of(ys, zs, s.reference_region_shrink_mm + s.face_mask_margin_px * mm_px)
+        reg = fm.region_at(cells, s.reference_region_shrink_mm + s.face_mask_margin_px * mm_px)
         reg = np.where(line.inlier_mask, reg, -1)
         est.regions, est.regions_used = _regions_estimate(reg, P, fused.centre_s, normal, rho, t, len(fm.region_names))
 

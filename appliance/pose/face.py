@@ -45,24 +45,30 @@ class FaceModel:
         yz = self.corners_yz()
         return np.column_stack([np.zeros(4), yz])
 
-    def cells(self, y: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cell indices (iz, iy) of face points and whether they lie on the face map at all."""
-        iy = np.floor((y + self.width_mm / 2.0) / _CELL_MM).astype(np.int64) + 1
-        iz = np.floor(z / _CELL_MM).astype(np.int64) + 1
+    def cell_index(self, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Flat index into the face maps of each face point; points off the map get cell 0, which
+        lies in the maps' empty border (not solid, no region), so lookups need no separate mask."""
         nz, ny = self.solid_dist_mm.shape
-        inside = (iy >= 0) & (iy < ny) & (iz >= 0) & (iz < nz)
-        return np.clip(iz, 0, nz - 1), np.clip(iy, 0, ny - 1), inside
+        iy = ((y + self.width_mm / 2.0) * (1.0 / _CELL_MM) + 1.0).astype(np.int64)
+        iz = (z * (1.0 / _CELL_MM) + 1.0).astype(np.int64)  # truncation: floor for >= 0, border cell 0 for (-1, 0)
+        inside = (iy.astype(np.uint64) < ny) & (iz.astype(np.uint64) < nz)
+        return np.where(inside, iz * ny + iy, 0)
+
+    def solid_at(self, cells: np.ndarray, margin_mm: float) -> np.ndarray:
+        """Whether the points of ``cell_index`` lie on solid face, at least ``margin_mm`` from any hole or border."""
+        return self.solid_dist_mm.ravel()[cells] > margin_mm
+
+    def region_at(self, cells: np.ndarray, margin_mm: float) -> np.ndarray:
+        """Reference-region index of the points of ``cell_index``, -1 outside every region shrunk by ``margin_mm``."""
+        lab = self.region_label.ravel()[cells].astype(np.int64)
+        return np.where(self.region_dist_mm.ravel()[cells] > margin_mm, lab, -1)
 
     def solid(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
-        iz, iy, inside = self.cells(y, z)
-        return inside & (self.solid_dist_mm[iz, iy] > margin_mm)
+        return self.solid_at(self.cell_index(y, z), margin_mm)
 
     def region_of(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
         """Reference-region index of each face point, -1 outside every (shrunk) region."""
-        iz, iy, inside = self.cells(y, z)
-        lab = self.region_label[iz, iy].astype(np.int64)
-        ok = inside & (lab >= 0) & (self.region_dist_mm[iz, iy] > margin_mm)
-        return np.where(ok, lab, -1)
+        return self.region_at(self.cell_index(y, z), margin_mm)
 
 
 def _rect_raster(rects: list[tuple[float, float, float, float]], w: float, h: float) -> np.ndarray:
