@@ -52,8 +52,8 @@ class Options(BaseModel):
                                    "when every corner has at least this confidence and none is near its crop's "
                                    "border; otherwise the detector searches the whole envelope as usual.")
     intra_op_threads: int = Field(1, ge=1, le=64, description="onnxruntime threads within an operator. 1 on a 2-core "
-                                  "PC: the network's operators are too small to split (4.4 ms a frame alone with 1, "
-                                  "4.8 with 2), and the second core stays free for camera, PLC and pose.")
+                                  "PC: the network's operators are too small to gain from a second thread (4.6-4.9 ms "
+                                  "a frame alone either way), and the second core stays free for camera, PLC and pose.")
     spin_wait: bool = Field(False, description="onnxruntime worker threads spin briefly for work instead of "
                             "sleeping: a faster detector alone, but in the service the spinning takes the CPU "
                             "that pose estimation, camera and PLC need (bench: pipeline p50 15.4 ms with, 10.7 "
