@@ -24,7 +24,8 @@ class LandmarkDetector(abc.ABC):
     key: ClassVar[str]
     #: True when ``detect`` takes ``hint=``: where the corners were in a frame moments ago
     #: (same request), so that it can look there first instead of searching the whole envelope.
-    uses_hint: ClassVar[bool] = False
+    #: A class or instance attribute (a detector may make it an option).
+    uses_hint: bool = False
 
     def __init__(self, options: Any) -> None:
         self.options = options

@@ -47,6 +47,9 @@ class Options(BaseModel):
                                      "below this is re-run centred on its prediction.")
     border_fraction: float = Field(0.04, ge=0, le=0.4, description="A pass with a corner within this fraction of "
                                    "the crop size of its border is re-run centred on its prediction.")
+    use_hints: bool = Field(True, description="Look first where the corners were a moment ago: in the frame on hand "
+                            "while the one to answer from is awaited, or in the last valid continuous update. One "
+                            "network pass instead of two on the answering frame; off: every frame gets the full search.")
     hint_confidence: float = Field(0.5, ge=0, le=1, description="A pass around where the corners were a moment "
                                    "ago (continuous updates, or the frame on hand when a request arrives) is kept "
                                    "when every corner has at least this confidence and none is near its crop's "
@@ -64,7 +67,6 @@ class Options(BaseModel):
 
 class OnnxLandmarkDetector(LandmarkDetector):
     key: ClassVar[str] = "onnx"
-    uses_hint: ClassVar[bool] = True
     Options: ClassVar[type[BaseModel]] = Options
 
     def __init__(self, options: Options | dict | None = None) -> None:
@@ -74,6 +76,7 @@ class OnnxLandmarkDetector(LandmarkDetector):
             options = Options.model_validate(options)
         super().__init__(options)
         self.options: Options = options
+        self.uses_hint = options.use_hints
         self._session = None
         self.info: ModelInfo | None = None
         self.last_passes = 0

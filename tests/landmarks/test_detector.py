@@ -149,3 +149,18 @@ def test_a_hint_at_the_corners_takes_one_pass_and_one_elsewhere_falls_back_to_th
         lm = det.detect(s.frame, ct, s.request.expected, s.vehicle_from_camera, hint=bad)
         assert det.last_passes == search_passes
         np.testing.assert_allclose(lm.points, full.points)
+
+
+@pytest.mark.skipif(not DEFAULT_MODEL.is_file(), reason="no shipped model yet")
+def test_hints_switched_off_give_every_frame_the_full_search(catalogue, approach_frame):
+    from appliance.domain import DetectionRequest
+    from appliance.pipeline import Pipeline
+
+    s = approach_frame
+    ct = catalogue.get(s.request.carrier_type)
+    det = OnnxLandmarkDetector({"warmup_runs": 0, "use_hints": False})
+    det.load()
+    assert OnnxLandmarkDetector({"warmup_runs": 0}).uses_hint and not det.uses_hint
+    Pipeline(catalogue, det).process(s.frame, DetectionRequest(ct.code, s.request.expected, request_id=1),
+                                     s.vehicle_from_camera, hint=np.asarray(s.landmarks_px))
+    assert det.last_passes >= 2
