@@ -223,7 +223,10 @@ def _regions_estimate(reg: np.ndarray, P: np.ndarray, centre_s: float, normal: n
     my = np.bincount(reg[used], weights=P[used, 1], minlength=n_regions)[present] / counts[present]
     if np.ptp(my) < 1.0:
         return None, int(present.sum())
-    b, a = np.polyfit(my, mx, 1)
+    # least-squares line x = a + b y through the region means (closed form: a handful of points)
+    dmy = my - my.mean()
+    b = float(dmy @ (mx - mx.mean()) / (dmy @ dmy))
+    a = float(mx.mean() - b * my.mean())
     yaw = -math.atan(b)
     # Origin: the fused lateral position, moved onto this estimate's line.
     o = rho * normal + centre_s * t
