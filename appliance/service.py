@@ -343,7 +343,7 @@ class Service:
             return self._finish(request, DetectionResult(ResultCode.CAMERA_FAULT, detail=str(exc)), None, arrived_s)
         finally:
             if locating is not None:  # it ran while we waited for the frame; it never raises
-                hint, prior_ms = await locating
+                hint, locate_ms = await locating
         vfc = frame.vehicle_from_camera or self.vehicle_from_camera
         args = (frame, request, vfc, hint) if self._uses_hint else (frame, request, vfc)
         raw_pose = None
@@ -361,7 +361,7 @@ class Service:
         else:
             self._pipeline_failures = 0
             age_ms = (time.monotonic() - frame.timestamp_s) * 1000.0
-            stage_ms = result.stage_ms if locating is None else {**result.stage_ms, "prior": prior_ms}
+            stage_ms = result.stage_ms if locating is None else {**result.stage_ms, "locate": locate_ms}
             result = dataclasses.replace(result, processing_ms=age_ms, frame_age_ms=age_ms, stage_ms=stage_ms)
         self._remember(request, result, frame)
         return self._finish(request, result, frame, arrived_s, vfc, raw_pose)

@@ -205,10 +205,10 @@ async def _single(args, service, side, obs: Observed) -> int:
         vals = [r["stages"][stage] for r in ok if stage in r["stages"]]
         if vals:
             print(f"  {'pipeline ' + stage:32}{_pct(vals)}")
-    prior = [r["stages"]["prior"] for r in ok if "prior" in r["stages"]]
-    if prior:
-        print(f"  {'locating on the frame on hand':32}{_pct(prior)}   during the frame wait, "
-              f"{len(prior)} of {len(ok)} requests (not counted)")
+    located = [r["stages"]["locate"] for r in ok if "locate" in r["stages"]]
+    if located:
+        print(f"  {'locating on the frame on hand':32}{_pct(located)}   during the frame wait, "
+              f"{len(located)} of {len(ok)} requests (not counted)")
     codes: dict[str, int] = {}
     for r in ok:
         name = ResultCode(r["code"]).name

@@ -252,7 +252,9 @@ def _summary(rows: list[dict], report, pct: dict, synthetic: bool) -> None:
         print(f"PLC request -> DONE seen (includes the wait for the next camera frame): "
               f"p50 {np.percentile(lat, 50):.1f} ms, max {max(lat):.1f} ms")
     if pct.get("p50_ms") is not None:
-        stages = ", ".join(f"{name} {v['p50_ms']:.1f}" for name, v in pct["stages"].items() if v["p50_ms"] is not None)
+        label = {"locate": "locate (on the frame on hand, during the frame wait)"}
+        stages = ", ".join(f"{label.get(name, name)} {v['p50_ms']:.1f}" for name, v in pct["stages"].items()
+                           if v["p50_ms"] is not None)
         print(f"appliance capture -> result: p50 {pct['p50_ms']:.1f} ms, p99 {pct['p99_ms']:.1f} ms over "
               f"{pct['window']} results (stage p50 ms: {stages})"
               + ("; the synthetic camera renders each frame in this process, which slows everything else "

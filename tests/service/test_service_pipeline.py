@@ -104,7 +104,7 @@ async def test_the_detector_looks_first_where_the_carrier_was():
         code = load_catalogue().by_name(gt.request.carrier_type).code
         await plc.single_shot(code, gt.request.expected)
         _, stages, passes, _ = seen[-1]
-        assert stages.get("prior", 0.0) > 0.0 and passes == 1
+        assert stages.get("locate", 0.0) > 0.0 and passes == 1
         n0 = len(seen)
         await plc.request(code, gt.request.expected, continuous=True)
         for _ in range(200):
@@ -117,4 +117,4 @@ async def test_the_detector_looks_first_where_the_carrier_was():
     assert len(updates) >= 8
     after_valid = [u for prev, u in zip(updates, updates[1:]) if prev[3]]
     assert after_valid, "no valid continuous update to track from"
-    assert all("prior" not in stages and passes == 1 for _, stages, passes, _ in after_valid)
+    assert all("locate" not in stages and passes == 1 for _, stages, passes, _ in after_valid)
