@@ -138,6 +138,7 @@ class DetectionResult:
     frame_age_ms: float = 0.0
     detail: str = ""
     stage_ms: dict[str, float] = field(default_factory=dict)
+    failed_checks: tuple[str, ...] = ()  # names of the validity checks that refused it (appliance.pose.validity)
 
     @property
     def valid(self) -> bool:

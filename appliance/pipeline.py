@@ -137,7 +137,7 @@ class Pipeline:
         valid = verdict.code is ResultCode.OK
         result = done(verdict.code, verdict.detail, pose=est.pose if valid else None,
                       confidence=verdict.confidence, landmarks=landmarks,
-                      uncertainty=est.sigma)
+                      uncertainty=est.sigma, failed_checks=verdict.failed)
         return Trace(result, est, est.pose)
 
     def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,

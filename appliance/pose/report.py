@@ -54,6 +54,13 @@ def print_report(summary: dict, methods: list[str]) -> None:
         print("latency ms (p50/p99): " + ", ".join(f"{k} {_f(v['p50'])}/{_f(v['p99'])}" for k, v in lat.items()))
         codes = ms["all"]["result_codes"]
         print("result codes: " + ", ".join(f"{k} {v}" for k, v in sorted(codes.items())))
+        refused = ms["all"].get("refused_in_envelope", 0)
+        if m == "ours" and refused:
+            by = ms["all"]["refusals_by_check"]
+            sole = ms["all"]["refusals_by_sole_check"]
+            print(f"refused although the target is in the envelope: {refused} frames; failed checks (a frame may "
+                  f"fail several): " + (", ".join(f"{k} {v}" for k, v in by.items()) or "none (no pose)")
+                  + ("; the only failed check: " + ", ".join(f"{k} {v}" for k, v in sole.items()) if sole else ""))
         cal = ms["all"].get("within_2_sigma")
         if cal and m == "ours":
             print(f"uncertainty check: |error| <= 2 sigma for {cal[0]:.1%} (depth), {cal[1]:.1%} (offset), "

@@ -70,6 +70,7 @@ class FrameScore:
     true_yaw_deg: float = math.nan
     ref_depth_mm: float = math.nan  # true depth, or the expected one without a target
     stage_ms: dict[str, float] = field(default_factory=dict)
+    failed_checks: tuple[str, ...] = ()  # validity checks that refused it
 
     @property
     def frame_within(self) -> bool:
@@ -120,6 +121,19 @@ def summarise(scores: list[FrameScore]) -> dict:
     for s in scores:
         codes[s.code] = codes.get(s.code, 0) + 1
     out["result_codes"] = codes
+    # Why frames that should have come back valid did not: failed checks of the refused in-envelope frames
+    # (a frame may fail several), and how many failed that check alone.
+    refused = [s for s in env if not s.valid]
+    checks: dict[str, int] = {}
+    alone: dict[str, int] = {}
+    for s in refused:
+        for c in s.failed_checks:
+            checks[c] = checks.get(c, 0) + 1
+        if len(s.failed_checks) == 1:
+            alone[s.failed_checks[0]] = alone.get(s.failed_checks[0], 0) + 1
+    out["refused_in_envelope"] = len(refused)
+    out["refusals_by_check"] = dict(sorted(checks.items(), key=lambda kv: -kv[1]))
+    out["refusals_by_sole_check"] = dict(sorted(alone.items(), key=lambda kv: -kv[1]))
     return out
 
 

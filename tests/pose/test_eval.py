@@ -48,3 +48,21 @@ def test_eval_rejects_a_bad_detector_spec(tmp_path, capsys, catalogue):
     generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
     assert main(["eval", str(ds), "--detector", "oracle:abc"]) == 2
     assert "sigma_px" in capsys.readouterr().err
+
+
+def test_summary_counts_why_in_envelope_frames_were_refused():
+    from appliance.pose.scoring import FrameScore, summarise
+
+    from appliance.domain import Pose
+
+    def frame(valid, failed=(), in_envelope=True):
+        return FrameScore(klass="exact", carrier_type="euro_pallet", bucket="0.8-1.5 m", in_envelope=in_envelope,
+                          has_target=True, valid=valid, code="OK" if valid else "LOW_CONFIDENCE",
+                          error=Pose(0.0, 0.0, 0.0) if valid else None, within=(True, True, True) if valid else None,
+                          failed_checks=failed)
+
+    s = summarise([frame(True), frame(False, ("yaw_uncertainty", "edges")), frame(False, ("yaw_uncertainty",)),
+                   frame(False, ("edges",), in_envelope=False)])
+    assert s["refused_in_envelope"] == 2
+    assert s["refusals_by_check"] == {"yaw_uncertainty": 2, "edges": 1}
+    assert s["refusals_by_sole_check"] == {"yaw_uncertainty": 1}
