@@ -26,7 +26,7 @@ from appliance.dataset import DatasetReader
 from appliance.domain import Pose
 from appliance.errors import ApplianceError
 from appliance.landmarks import metrics as M
-from appliance.landmarks.model_card import write_card
+from appliance.landmarks.model_card import threads_label, write_card
 
 log = logging.getLogger(__name__)
 
@@ -222,8 +222,7 @@ def print_report(result: dict, out=None) -> None:
         else:
             w(f"  landmarks within 2 cm: {100 * m['within_2cm_all']:.2f} % (no request inside the envelope)\n")
         src = f"--bench, {t['frames']} frames x {t['repeats']}" if "bench_ms" in m else "during the evaluation"
-        n_threads = result["machine"]["threads"]
-        w(f"  detect() incl. preprocessing, batch 1, {n_threads} thread{'' if n_threads == 1 else 's'} ({src}): mean "
+        w(f"  detect() incl. preprocessing, batch 1, {threads_label(result['machine']['threads'])} ({src}): mean "
           f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "
           f"{'met' if ok_ms else 'NOT met'}); {m['mean_passes']:.2f} passes per frame\n")
     w(f"machine: {result['machine']['cpu']}\n")

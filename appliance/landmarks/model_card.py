@@ -60,12 +60,12 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
     lines += ["", f"- mean error {a['cm']['mean']:.3f} cm / {a['px']['mean']:.3f} px; landmarks within 2 cm over the "
               f"whole envelope: {100 * m['within_2cm_envelope']:.2f} %",
               f"- detect() incl. preprocessing at batch 1: mean {bench['mean']:.2f} ms, median {bench['median']:.2f} ms, "
-              f"p95 {bench['p95']:.2f} ms ({_threads(result['machine']['threads'])}, {result['machine']['cpu']}); "
+              f"p95 {bench['p95']:.2f} ms ({threads_label(result['machine']['threads'])}, {result['machine']['cpu']}); "
               f"{m['mean_passes']:.2f} passes per frame", ""]
     return lines
 
 
-def _threads(n: int) -> str:
+def threads_label(n: int) -> str:
     return f"{n} onnxruntime thread{'' if n == 1 else 's'}"
 
 

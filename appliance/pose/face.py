@@ -66,10 +66,6 @@ class FaceModel:
     def solid(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
         return self.solid_at(self.cell_index(y, z), margin_mm)
 
-    def region_of(self, y: np.ndarray, z: np.ndarray, margin_mm: float) -> np.ndarray:
-        """Reference-region index of each face point, -1 outside every (shrunk) region."""
-        return self.region_at(self.cell_index(y, z), margin_mm)
-
 
 def _rect_raster(rects: list[tuple[float, float, float, float]], w: float, h: float) -> np.ndarray:
     """Per-rect masks on the cell grid (which has a one-cell empty border)."""
