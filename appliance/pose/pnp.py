@@ -1,7 +1,7 @@
 """Pose from the four landmarks alone: perspective-n-point with the floor constraint.
 
 The carrier stands on the floor, so only depth, offset and yaw are free. Gauss-Newton on
-those three minimises the reprojection error of the four model corners. It uses no depth
+those three (analytic Jacobian) minimises the reprojection error of the four model corners. It uses no depth
 pixel at all, which makes it an independent cross-check of the depth-based estimate
 (a wrong landmark set, or depth of something else, shows up as disagreement).
 """
@@ -24,20 +24,45 @@ class PnPResult:
     rms_px: float        # reprojection RMS of the four corners
 
 
-def _project(params: np.ndarray, model: np.ndarray, intr: CameraIntrinsics, cam_from_vehicle: RigidTransform) -> np.ndarray:
-    """Corner pixels (K, 4, 2) for K parameter sets (X, Y, psi) at once."""
-    P = np.atleast_2d(params)
-    c, s = np.cos(P[:, 2:3]), np.sin(P[:, 2:3])
-    pv = np.empty((P.shape[0], model.shape[0], 3))
-    pv[..., 0] = c * model[:, 0] - s * model[:, 1] + P[:, 0:1]
-    pv[..., 1] = s * model[:, 0] + c * model[:, 1] + P[:, 1:2]
-    pv[..., 2] = model[:, 2]
-    pc = pv @ cam_from_vehicle.R.T + cam_from_vehicle.t
-    z = np.maximum(pc[..., 2], 1.0)
-    uv = np.empty(pc.shape[:-1] + (2,))
-    uv[..., 0] = intr.fx * pc[..., 0] / z + intr.cx
-    uv[..., 1] = intr.fy * pc[..., 1] / z + intr.cy
-    return uv
+def _normal_equations(X: float, Y: float, psi: float, model: list[list[float]], intr: CameraIntrinsics,
+                      A: list[list[float]], b: list[float], target: list[list[float]]
+                      ) -> tuple[list[list[float]], list[float], float, bool]:
+    """J^T J (3x3), J^T r (3), the sum of squared residuals of the corners' reprojection at
+    (X, Y, psi), with the analytic Jacobian, and whether every corner is in front of the camera.
+    Plain floats, unrolled: four corners are far too few for numpy's per-call overhead."""
+    c, s = math.cos(psi), math.sin(psi)
+    fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    b0, b1, b2 = b
+    h00 = h01 = h02 = h11 = h12 = h22 = g0 = g1 = g2 = sse = 0.0
+    in_front = True
+    for (mx, my, mz), (tu, tv) in zip(model, target):
+        # vehicle-frame corner (X and Y shift it, psi turns it about z) and its derivative in psi
+        px, py = c * mx - s * my + X, s * mx + c * my + Y
+        qx, qy = -s * mx - c * my, c * mx - s * my
+        x = a00 * px + a01 * py + a02 * mz + b0
+        y = a10 * px + a11 * py + a12 * mz + b1
+        z = a20 * px + a21 * py + a22 * mz + b2
+        if z < 1.0:
+            in_front, z = False, 1.0
+        xz, yz = x / z, y / z
+        ru, rv = fx * xz + cx - tu, fy * yz + cy - tv
+        sse += ru * ru + rv * rv
+        # d(camera point)/d(X, Y, psi) are A's first two columns and A (qx, qy, 0); chain rule to (u, v)
+        zpsi = a20 * qx + a21 * qy
+        ku, kv = fx / z, fy / z
+        u0, u1, u2 = ku * (a00 - xz * a20), ku * (a01 - xz * a21), ku * (a00 * qx + a01 * qy - xz * zpsi)
+        v0, v1, v2 = kv * (a10 - yz * a20), kv * (a11 - yz * a21), kv * (a10 * qx + a11 * qy - yz * zpsi)
+        h00 += u0 * u0 + v0 * v0
+        h01 += u0 * u1 + v0 * v1
+        h02 += u0 * u2 + v0 * v2
+        h11 += u1 * u1 + v1 * v1
+        h12 += u1 * u2 + v1 * v2
+        h22 += u2 * u2 + v2 * v2
+        g0 += u0 * ru + v0 * rv
+        g1 += u1 * ru + v1 * rv
+        g2 += u2 * ru + v2 * rv
+    return [[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]], [g0, g1, g2], sse, in_front
 
 
 def solve_floor_pnp(
@@ -46,31 +71,40 @@ def solve_floor_pnp(
 ) -> PnPResult | None:
     """Least-squares (depth, offset, yaw) of a floor-standing face from its corner pixels."""
     cam_from_vehicle = vehicle_from_camera.inverse()
-    p = np.array([initial.depth_mm, initial.offset_mm, math.radians(initial.yaw_deg)], dtype=float)
-    target = np.asarray(landmarks_px, dtype=float).reshape(8)
-    steps = np.diag([0.5, 0.5, 1e-4])
-    offsets = np.concatenate([np.zeros((1, 3)), steps, -steps])
-    J = np.zeros((8, 3))
+    A, b = cam_from_vehicle.R.tolist(), cam_from_vehicle.t.tolist()
+    model = np.asarray(model_corners, dtype=float).tolist()
+    target = np.asarray(landmarks_px, dtype=float).reshape(4, 2).tolist()
+    X, Y, psi = float(initial.depth_mm), float(initial.offset_mm), math.radians(initial.yaw_deg)
     for _ in range(iterations):
-        proj = _project(p + offsets, model_corners, intr, cam_from_vehicle).reshape(7, 8)
-        r = proj[0] - target
-        J = ((proj[1:4] - proj[4:7]) / (2 * np.diag(steps))[:, None]).T
-        try:
-            delta = np.linalg.solve(J.T @ J, -(J.T @ r))
-        except np.linalg.LinAlgError:
+        JtJ, Jtr, _, _ = _normal_equations(X, Y, psi, model, intr, A, b, target)
+        inv = _inverse3(JtJ)
+        if inv is None:
             return None
-        delta[2] = float(np.clip(delta[2], -0.3, 0.3))
-        p = p + delta
-        if abs(delta[0]) < 0.2 and abs(delta[1]) < 0.2 and abs(delta[2]) < 5e-5:
+        dx, dy, dpsi = (-sum(inv[k][m] * Jtr[m] for m in range(3)) for k in range(3))
+        dpsi = min(max(dpsi, -0.3), 0.3)
+        X, Y, psi = X + dx, Y + dy, psi + dpsi
+        if abs(dx) < 0.2 and abs(dy) < 0.2 and abs(dpsi) < 5e-5:
             break
-    r = _project(p, model_corners, intr, cam_from_vehicle).reshape(8) - target
-    if not np.all(np.isfinite(r)) or p[0] <= 0:
+    JtJ, _, sse, in_front = _normal_equations(X, Y, psi, model, intr, A, b, target)
+    if not (in_front and math.isfinite(sse) and X > 0):
         return None
-    rms = float(math.sqrt((r * r).mean()))
-    try:
-        cov = np.linalg.inv(J.T @ J) * max(sigma_px, rms * math.sqrt(8.0 / 5.0)) ** 2
-    except np.linalg.LinAlgError:
+    rms = math.sqrt(sse / 8.0)
+    inv = _inverse3(JtJ)
+    if inv is None:
         return None
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    psi = math.degrees(math.atan2(math.sin(p[2]), math.cos(p[2])))
-    return PnPResult(Pose(float(p[0]), float(p[1]), psi), Pose(float(sd[0]), float(sd[1]), math.degrees(sd[2])), rms)
+    scale = max(sigma_px, rms * math.sqrt(8.0 / 5.0))
+    sd = [scale * math.sqrt(max(inv[k][k], 0.0)) for k in range(3)]
+    yaw = math.degrees(math.atan2(math.sin(psi), math.cos(psi)))
+    return PnPResult(Pose(X, Y, yaw), Pose(sd[0], sd[1], math.degrees(sd[2])), rms)
+
+
+def _inverse3(M: list[list[float]]) -> list[list[float]] | None:
+    """Inverse of a 3x3 matrix by its adjugate; None when it is singular."""
+    (a, b, c), (d, e, f), (g, h, i) = M
+    co = [[e * i - f * h, c * h - b * i, b * f - c * e],
+          [f * g - d * i, a * i - c * g, c * d - a * f],
+          [d * h - e * g, b * g - a * h, a * e - b * d]]
+    det = a * co[0][0] + b * co[1][0] + c * co[2][0]
+    if not math.isfinite(det) or abs(det) < 1e-300:
+        return None
+    return [[x / det for x in row] for row in co]
