@@ -23,6 +23,7 @@ import numpy as np
 
 from appliance.domain import RGBDFrame
 from appliance.pose.face import FaceModel, ViewGeometry, apply_h
+from appliance.pose.stats import median
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,13 +171,15 @@ def refine_edges(
 def _robust_edge(s: np.ndarray, mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,
                  n_hidden: int) -> EdgeFit:
     """Robust mean of the rows' lateral edge coordinates; their scatter is the uncertainty."""
-    med = float(np.median(s))
-    mad = float(np.median(np.abs(s - med))) * 1.4826
-    sk = s[np.abs(s - med) <= max(3.0 * mad, 0.5 * mm_per_px)]
+    med = median(s)
+    dev = np.abs(s - med)
+    mad = median(dev) * 1.4826
+    sk = s[dev <= max(3.0 * mad, 0.5 * mm_per_px)]
     n = sk.size
-    spread = float(sk.std(ddof=1)) if n > 2 else mm_per_px
+    mean = float(sk.sum()) / n
+    spread = math.sqrt(float(((sk - mean) ** 2).sum()) / (n - 1)) if n > 2 else mm_per_px
     sigma = math.hypot(spread / math.sqrt(n), p.sigma_floor_px * mm_per_px)
-    return EdgeFit(float(sk.mean()), sigma, int(n), searched, colour_rows, n_hidden)
+    return EdgeFit(mean, sigma, int(n), searched, colour_rows, n_hidden)
 
 
 def _plane_depth_grid(view: ViewGeometry, U: np.ndarray, rows: np.ndarray, normal_xy: np.ndarray,

@@ -32,6 +32,7 @@ from appliance.pose.neighbours import Neighbour, find_neighbours
 from appliance.pose.plane import LineFit, fit_face_line
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
+from appliance.pose.stats import median
 
 
 @dataclass(slots=True)
@@ -104,8 +105,8 @@ class PoseEstimator:
             est.failure = "landmarks lie outside the image"
             return est
         stride = max(1, int(math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / s.max_grid_pixels))))
-        vv, uu = np.mgrid[v0:v1:stride, u0:u1:stride]
-        ui, vi = uu.ravel(), vv.ravel()
+        cols, rows = np.arange(u0, u1, stride), np.arange(v0, v1, stride)
+        ui, vi = np.tile(cols, rows.size), np.repeat(rows, cols.size)
         fy, fz = apply_h(Hinv, ui.astype(np.float64), vi.astype(np.float64))
         cells = fm.cell_index(fy, fz)  # face-map cell of every grid pixel, for the solid and region lookups
         pick = np.flatnonzero(fm.solid_at(cells, s.face_mask_margin_px * mm_px))
@@ -125,7 +126,7 @@ class PoseEstimator:
             est.failure = "too few depth pixels on the face"
             return est
         P = view.points(us, vs, d)
-        z_med = float(np.median(d))
+        z_med = median(d)
         est.plane_noise_mm = self.noise_mm(z_med)
         inlier = max(s.plane_inlier_distance_mm, s.plane_inlier_sigmas * est.plane_noise_mm)
         block = max(s.depth_noise_correlation_px, 1.0)

@@ -152,8 +152,8 @@ class ViewGeometry:
     def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Vehicle-frame rays (..., 3) scaled so that their camera-z component is 1."""
         k = self.intrinsics
-        d = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, dtype=float)], axis=-1)
-        return d @ self.vehicle_from_camera.R.T
+        R = self.vehicle_from_camera.R
+        return (((u - k.cx) / k.fx)[..., None] * R[:, 0] + ((v - k.cy) / k.fy)[..., None] * R[:, 1]) + R[:, 2]
 
     def points(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
         """Vehicle-frame points of pixels with camera depth ``z_cam`` (mm)."""

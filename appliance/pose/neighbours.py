@@ -81,8 +81,9 @@ def find_neighbours(frame: RGBDFrame, view: ViewGeometry, fm: FaceModel, normal_
         u = intr.fx * pc[..., 0] / z_pred + intr.cx
         v = intr.fy * pc[..., 1] / z_pred + intr.cy
     inside = (z_pred > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    ui = np.clip(np.rint(np.nan_to_num(u)), 0, w - 1).astype(np.int64)
-    vi = np.clip(np.rint(np.nan_to_num(v)), 0, h - 1).astype(np.int64)
+    # pixels outside (or behind the camera, nan) are looked up at (0, 0) and masked by ``inside``
+    ui = np.where(inside, np.rint(u), 0.0).astype(np.int64)
+    vi = np.where(inside, np.rint(v), 0.0).astype(np.int64)
     zm = frame.depth[vi, ui] * frame.depth_scale_mm
     Pm = view.points(ui.astype(float), vi.astype(float), zm)
     near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (Pm[..., 2] > 0.4 * levels[None, :])

@@ -13,6 +13,7 @@ background that the landmark mask let in; weighted least squares on the inliers 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -100,47 +101,60 @@ def fit_face_line(
     inl = np.abs(x - c_best - b_best * y) / math.sqrt(1 + b_best * b_best) < inlier_mm
     fit = None
     for _ in range(3):  # refine: WLS on inliers, then re-select inliers with the refined line
-        if inl.sum() < 4:
+        if np.count_nonzero(inl) < 4:
             return None
-        fit = _wls(x, y, w, inl, None)
+        fit = _wls(x, y, w, inl)
         s = math.sqrt(1 + fit.b * fit.b)
-        r = np.abs(x - fit.x0 - fit.a - fit.b * (y - fit.y0)) / s
-        new = r < inlier_mm
+        new = np.abs(x - fit.x0 - fit.b * (y - fit.y0)) < inlier_mm * s
         if np.array_equal(new, inl):
             break
-        inl = new
-    if fit is None or inl.sum() < 4:
-        return None
-    return _wls(x, y, w, inl, clusters)
+        fit, inl = None, new
+    if fit is None:  # the inliers still changed at the last pass: fit the final set
+        if np.count_nonzero(inl) < 4:
+            return None
+        fit = _wls(x, y, w, inl)
+    return _cluster_robust(fit, x, y, w, clusters) if clusters is not None else fit
 
 
-def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray, clusters: np.ndarray | None) -> LineFit:
+def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray) -> LineFit:
+    """Weighted least squares on the inliers, with the independent-noise covariance."""
     xs, ys, ws = x[inl], y[inl], w[inl]
-    W = ws.sum()
-    x0 = float((ws * xs).sum() / W)
-    y0 = float((ws * ys).sum() / W)
+    W = float(ws.sum())
+    x0 = float(ws @ xs) / W
+    y0 = float(ws @ ys) / W
     dy = ys - y0
-    Syy = float((ws * dy * dy).sum())
-    b = float((ws * dy * (xs - x0)).sum() / Syy) if Syy > 0 else 0.0
-    a = 0.0  # with centred coordinates the WLS intercept is exactly 0 at (x0, y0)
+    wdy = ws * dy
+    Syy = float(wdy @ dy)
+    b = float(wdy @ (xs - x0)) / Syy if Syy > 0 else 0.0
     r = xs - x0 - b * dy
     m = xs.size
     # Independent noise: covariance of (a, b) is s2 * diag(1/W, 1/Syy).
-    s2 = float((ws * r * r).sum() / max(m - 2, 1))
-    rms = float(math.sqrt((r * r).mean()) / math.sqrt(1 + b * b))
-    var_a = s2 / W
+    s2 = float((ws * r) @ r) / max(m - 2, 1)
+    rms = math.sqrt(float(r @ r) / m) / math.sqrt(1 + b * b)
     var_b = s2 / Syy if Syy > 0 else math.inf
-    nc = 0
-    if clusters is not None and m > 8:
-        # Cluster-robust sandwich: score sums per cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal.
-        cid = clusters[inl]
-        nc = int(np.count_nonzero(np.bincount(cid)))
-        if nc >= 3:  # empty cluster ids add nothing to the sums
-            wr = ws * r
-            g0 = np.bincount(cid, weights=wr)
-            g1 = np.bincount(cid, weights=wr * dy)
-            corr = nc / (nc - 2.0)
-            var_a = max(var_a, float((g0 * g0).sum()) * corr / (W * W))
-            if Syy > 0:
-                var_b = max(var_b, float((g1 * g1).sum()) * corr / (Syy * Syy))
-    return LineFit(x0, y0, a, b, var_a, var_b, rms, int(x.size), int(m), inl, nc if nc >= 3 else 0)
+    # a = 0: with centred coordinates the WLS intercept is exactly 0 at (x0, y0)
+    return LineFit(x0, y0, 0.0, b, s2 / W, var_b, rms, int(x.size), int(m), inl)
+
+
+def _cluster_robust(fit: LineFit, x: np.ndarray, y: np.ndarray, w: np.ndarray, clusters: np.ndarray) -> LineFit:
+    """The fit with the cluster-robust (sandwich) covariance where that is the larger: score sums per
+    noise cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal (centred coordinates)."""
+    inl = fit.inlier_mask
+    if fit.n_inliers <= 8:
+        return fit
+    cid = clusters[inl]
+    counts = np.bincount(cid)
+    nc = int(np.count_nonzero(counts))
+    if nc < 3:  # empty cluster ids add nothing to the sums
+        return fit
+    xs, ys, ws = x[inl], y[inl], w[inl]
+    dy = ys - fit.y0
+    wr = ws * (xs - fit.x0 - fit.b * dy)
+    g0 = np.bincount(cid, weights=wr)
+    g1 = np.bincount(cid, weights=wr * dy)
+    corr = nc / (nc - 2.0)
+    W = float(ws.sum())
+    Syy = float((ws * dy) @ dy)
+    var_a = max(fit.var_a, float(g0 @ g0) * corr / (W * W))
+    var_b = max(fit.var_b, float(g1 @ g1) * corr / (Syy * Syy)) if Syy > 0 else fit.var_b
+    return dataclasses.replace(fit, var_a=var_a, var_b=var_b, n_clusters=nc)
