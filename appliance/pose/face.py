@@ -159,6 +159,11 @@ class ViewGeometry:
         """Vehicle-frame points of pixels with camera depth ``z_cam`` (mm)."""
         return self.centre + self.rays(u, v) * z_cam[..., None]
 
+    def heights(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
+        """Vehicle-frame z (height) of pixels with camera depth ``z_cam``: ``points(...)[..., 2]`` for less."""
+        k, R = self.intrinsics, self.vehicle_from_camera.R
+        return self.centre[2] + (R[2, 0] * (u - k.cx) / k.fx + R[2, 1] * (v - k.cy) / k.fy + R[2, 2]) * z_cam
+
     def plane_depth(self, u: np.ndarray, v: np.ndarray, normal_xy: np.ndarray, rho: float) -> np.ndarray:
         """Camera depth at which each pixel's ray meets the vertical plane n.p = rho (inf when parallel)."""
         k = self.intrinsics

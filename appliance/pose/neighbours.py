@@ -85,8 +85,8 @@ def find_neighbours(frame: RGBDFrame, view: ViewGeometry, fm: FaceModel, normal_
     ui = np.where(inside, np.rint(u), 0.0).astype(np.int64)
     vi = np.where(inside, np.rint(v), 0.0).astype(np.int64)
     zm = frame.depth[vi, ui] * frame.depth_scale_mm
-    Pm = view.points(ui.astype(float), vi.astype(float), zm)
-    near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (Pm[..., 2] > 0.4 * levels[None, :])
+    height = view.heights(ui.astype(float), vi.astype(float), zm)  # above the floor, of what the depth shows
+    near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (height > 0.4 * levels[None, :])
     visible_all = inside.mean(axis=1) > 0.5
     col_all = near.sum(axis=1) >= max(1, math.ceil(levels.size / 2))
     D = deltas.size

@@ -92,8 +92,10 @@ def fit_face_line(
     b = np.clip(b, -3.0, 3.0)  # beyond +-72 deg is not a carrier face we could approach
     c = x[idx[:, 0]] - b * y[idx[:, 0]]
     sub = np.linspace(0, n - 1, min(n, max_hypothesis_points)).astype(np.int64)
-    res = np.abs(x[sub][None, :] - c[:, None] - b[:, None] * y[sub][None, :]) * np.sqrt(1.0 / (1.0 + b * b))[:, None]
-    score = (res < inlier_mm).sum(axis=1)
+    # scoring in float32 (residuals of tens of mm, resolved to 1e-3 mm) halves the memory traffic
+    off = np.abs(x[sub].astype(np.float32) - (c.astype(np.float32)[:, None] + b.astype(np.float32)[:, None]
+                                              * y[sub].astype(np.float32)))
+    score = np.count_nonzero(off < (inlier_mm * np.sqrt(1.0 + b * b)).astype(np.float32)[:, None], axis=1)
     best = int(np.argmax(score))
     if score[best] < 4:
         return None
