@@ -120,21 +120,17 @@ class PoseEstimator:
         if d.size > s.plane_max_points:
             keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
             pick, d = pick[keep], d[keep]
-        us, vs, cells = ui[pick].astype(np.float64), vi[pick].astype(np.float64), cells[pick]
+        ui, vi, cells = ui[pick], vi[pick], cells[pick]
         est.n_points = int(d.size)
         if d.size < 8:
             est.failure = "too few depth pixels on the face"
             return est
-        P = view.points(us, vs, d)
+        px, py = view.floor_xy(ui.astype(np.float64), vi.astype(np.float64), d)  # heights are not needed
         z_med = median(d)
         est.plane_noise_mm = self.noise_mm(z_med)
         inlier = max(s.plane_inlier_distance_mm, s.plane_inlier_sigmas * est.plane_noise_mm)
-        block = max(s.depth_noise_correlation_px, 1.0)
-        bu = (us // block).astype(np.int64)
-        bv = (vs // block).astype(np.int64)
-        clusters = (bu - bu.min()) * int(bv.max() - bv.min() + 1) + (bv - bv.min())
-        line = fit_face_line(P[:, 0], P[:, 1], d, inlier_mm=inlier, pair_draws=self._pair_draws,
-                             clusters=clusters)
+        line = fit_face_line(px, py, d, inlier_mm=inlier, pair_draws=self._pair_draws,
+                             clusters=_noise_clusters(ui, vi, s.depth_noise_correlation_px))
         est.plane = line
         if line is None:
             est.failure = "no face plane in the depth at the landmarks"
@@ -143,7 +139,7 @@ class PoseEstimator:
         t = tangent(normal)
         # Points well in front of the plane are hidden by something nearer (occluder): they neither
         # support nor contradict the face. Points behind it, where the face should be solid, contradict it.
-        signed = P[:, :2] @ normal - rho
+        signed = px * normal[0] + py * normal[1] - rho
         occluded = signed < -inlier
         est.occluded_share = float(occluded.mean())
         n_vis = int((~occluded).sum())
@@ -176,7 +172,7 @@ class PoseEstimator:
         # (inlier points only: the regions check the plane's yaw and depth against where the solid parts are)
         reg = fm.region_at(cells, s.reference_region_shrink_mm + s.face_mask_margin_px * mm_px)
         reg = np.where(line.inlier_mask, reg, -1)
-        est.regions, est.regions_used = _regions_estimate(reg, P, fused.centre_s, normal, rho, t, len(fm.region_names))
+        est.regions, est.regions_used = _regions_estimate(reg, px, py, fused.centre_s, normal, rho, t, len(fm.region_names))
 
         if s.pnp_cross_check:
             est.pnp = solve_floor_pnp(pts, fm.corners_model(), frame.intrinsics, vehicle_from_camera,
@@ -204,6 +200,17 @@ def quad_area(p: np.ndarray) -> float:
     return 0.5 * ((x0 * y1 - x1 * y0) + (x1 * y2 - x2 * y1) + (x2 * y3 - x3 * y2) + (x3 * y0 - x0 * y3))
 
 
+def _noise_clusters(u: np.ndarray, v: np.ndarray, block_px: float) -> np.ndarray:
+    """A small integer id per pixel (integer u, v >= 0): its block of about one noise-correlation length."""
+    b = max(block_px, 1.0)
+    if b.is_integer():
+        bu, bv = u // int(b), v // int(b)
+    else:
+        bu, bv = np.floor_divide(u, b).astype(np.int64), np.floor_divide(v, b).astype(np.int64)
+    bu0, bv0 = int(bu.min()), int(bv.min())
+    return (bu - bu0) * (int(bv.max()) - bv0 + 1) + (bv - bv0)
+
+
 def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
     """Along-face coordinate and height of the landmark rays' intersections with the face plane."""
     zp = view.plane_depth(pts[:, 0], pts[:, 1], normal, rho)
@@ -211,17 +218,18 @@ def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: floa
     return P[:, :2] @ tangent(normal), P[:, 2]
 
 
-def _regions_estimate(reg: np.ndarray, P: np.ndarray, centre_s: float, normal: np.ndarray, rho: float,
-                      t: np.ndarray, n_regions: int) -> tuple[Pose | None, int]:
+def _regions_estimate(reg: np.ndarray, px: np.ndarray, py: np.ndarray, centre_s: float, normal: np.ndarray,
+                      rho: float, t: np.ndarray, n_regions: int) -> tuple[Pose | None, int]:
     used = reg >= 0
-    if used.sum() < 2:
+    if np.count_nonzero(used) < 2:
         return None, 0
-    counts = np.bincount(reg[used], minlength=n_regions)
+    ru = reg[used]
+    counts = np.bincount(ru, minlength=n_regions)
     present = counts > 0
-    if present.sum() < 2:
-        return None, int(present.sum())
-    mx = np.bincount(reg[used], weights=P[used, 0], minlength=n_regions)[present] / counts[present]
-    my = np.bincount(reg[used], weights=P[used, 1], minlength=n_regions)[present] / counts[present]
+    if np.count_nonzero(present) < 2:
+        return None, int(np.count_nonzero(present))
+    mx = np.bincount(ru, weights=px[used], minlength=n_regions)[present] / counts[present]
+    my = np.bincount(ru, weights=py[used], minlength=n_regions)[present] / counts[present]
     if np.ptp(my) < 1.0:
         return None, int(present.sum())
     # least-squares line x = a + b y through the region means (closed form: a handful of points)

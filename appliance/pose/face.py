@@ -159,6 +159,12 @@ class ViewGeometry:
         """Vehicle-frame points of pixels with camera depth ``z_cam`` (mm)."""
         return self.centre + self.rays(u, v) * z_cam[..., None]
 
+    def floor_xy(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicle-frame x and y of pixels with camera depth ``z_cam``: ``points(...)[..., :2]`` for less."""
+        k, R, c = self.intrinsics, self.vehicle_from_camera.R, self.centre
+        a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+        return c[0] + (R[0, 0] * a + R[0, 1] * b + R[0, 2]) * z_cam, c[1] + (R[1, 0] * a + R[1, 1] * b + R[1, 2]) * z_cam
+
     def heights(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
         """Vehicle-frame z (height) of pixels with camera depth ``z_cam``: ``points(...)[..., 2]`` for less."""
         k, R = self.intrinsics, self.vehicle_from_camera.R
