@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from appliance.catalogue import load_catalogue
 from appliance.dataset import DatasetReader, Sample
 from appliance.domain import DetectionRequest
@@ -24,7 +26,7 @@ from appliance.pipeline import Pipeline
 from appliance.pose import report, scoring
 from appliance.pose.oracle import ORACLE_LABEL, OracleLandmarkDetector, parse_oracle_spec, true_landmarks
 from appliance.pose.settings import PoseSettings, ValiditySettings
-from appliance.pose.validity import Envelope, within_envelope
+from appliance.pose.validity import Envelope, judge, within_envelope
 from appliance.geometry import pose_error_within_tolerance
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "data" / "models"
@@ -47,6 +49,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, help="appliance configuration (pose, validity, envelope, detector); default: built-in")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
     p.add_argument("--limit", type=int, help="only the first N frames")
+    p.add_argument("--sweep", metavar="SETTING=V1,V2,...",
+                   help="also judge every frame of ours with each value of one validity setting (e.g. "
+                        "uncertainty_sigmas=2,2.5,3) and print availability against false-valid rate per value: "
+                        "what changing it would buy and cost, from one run")
 
 
 def _load_settings(path: Path | None) -> tuple[PoseSettings, ValiditySettings, Any, Any]:
@@ -123,12 +129,14 @@ def run(args: argparse.Namespace) -> int:
         refs = refs[: args.limit]
     if not refs:
         raise ApplianceError(f"{args.dataset}: no frames{f' in split {args.split}' if args.split else ''}")
+    sweep = _parse_sweep(args.sweep, val_s) if args.sweep else None
     ours_det, ours_label, paper_det, paper_label = _detectors(args, det_cfg)
     methods = ["ours", "paper"] if args.method == "both" else [args.method]
     pipes = {"ours": Pipeline(catalogue, ours_det, pose_s, val_s, envelope, "ours"),
              "paper": Pipeline(catalogue, paper_det, pose_s, val_s, envelope, "paper")}
     labels = {"ours": ours_label, "paper": paper_label}
     scores: dict[str, list[scoring.FrameScore]] = {m: [] for m in methods}
+    swept: dict[str, list[scoring.FrameScore]] = {label: [] for label in (sweep[1] if sweep else {})}
     pred_files = {}
     if args.predictions:
         args.predictions.parent.mkdir(parents=True, exist_ok=True)
@@ -162,12 +170,12 @@ def run(args: argparse.Namespace) -> int:
                     true_depth_mm=true.depth_mm if true else math.nan, true_yaw_deg=true.yaw_deg if true else math.nan,
                     ref_depth_mm=ref_depth, failed_checks=r.failed_checks)
                 if r.valid and true is not None:
-                    fs.error = r.pose.minus(true)
-                    tol = ct.tolerance
-                    fs.within = pose_error_within_tolerance(fs.error, true.depth_mm, tol.depth_pct or 1.0,
-                                                            tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
+                    _score_pose(fs, r.pose, true, ct)
                     fs.sigma = r.uncertainty
                 scores[m].append(fs)
+                if m == "ours" and sweep:
+                    for label, settings in sweep[1].items():
+                        swept[label].append(_rejudged(fs, trace, r, request, settings, envelope, true, ct))
                 if m in pred_files:
                     pred_files[m].write(json.dumps(_prediction(sample, r, r.stage_ms.get("total", 0.0))) + "\n")
     finally:
@@ -189,6 +197,12 @@ def run(args: argparse.Namespace) -> int:
     summary["study"] = {"by_class": scoring.STUDY, "positioning_ms": scoring.STUDY_POSITIONING_MS,
                         "total_ms": scoring.STUDY_TOTAL_MS}
     report.print_report(summary, methods)
+    if sweep:
+        lo, hi = scoring.TARGET_DEPTH_MM  # the targets' frames, as in the target lines
+        per_value = {label: scoring.summarise([s for s in ss if lo <= s.ref_depth_mm <= hi])
+                     for label, ss in swept.items()}
+        summary["sweep"] = {"setting": sweep[0], "current": getattr(val_s, sweep[0]), "values": per_value}
+        report.print_sweep(sweep[0], getattr(val_s, sweep[0]), per_value)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_clean(summary), indent=1), encoding="utf-8")
@@ -196,6 +210,46 @@ def run(args: argparse.Namespace) -> int:
         for path in report.plots(scores, args.plots, labels):
             print(f"plot: {path}")
     return 0
+
+
+def _score_pose(fs: scoring.FrameScore, pose, true, ct) -> None:
+    fs.error = pose.minus(true)
+    tol = ct.tolerance
+    fs.within = pose_error_within_tolerance(fs.error, true.depth_mm, tol.depth_pct or 1.0,
+                                            tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
+
+
+def _parse_sweep(text: str, base: ValiditySettings) -> tuple[str, dict[str, ValiditySettings]]:
+    """``SETTING=V1,V2,...`` -> (setting, {value as written: settings with it})."""
+    name, sep, values = text.partition("=")
+    name = name.strip().removeprefix("validity.")
+    if not sep or not values.strip():
+        raise ConfigError(f"--sweep {text!r}: expected SETTING=V1,V2,..., e.g. uncertainty_sigmas=2,2.5,3")
+    if name not in ValiditySettings.model_fields:
+        raise ConfigError(f"--sweep: {name!r} is not a validity setting (known: "
+                          f"{', '.join(sorted(ValiditySettings.model_fields))})")
+    out: dict[str, ValiditySettings] = {}
+    for v in (x.strip() for x in values.split(",")):
+        try:
+            out[v] = ValiditySettings.model_validate({**base.model_dump(), name: v})
+        except ValidationError as exc:  # with the field's limits
+            raise ConfigError(f"--sweep {name}={v!r}: {exc.errors()[0]['msg']}") from exc
+    return name, out
+
+
+def _rejudged(fs: scoring.FrameScore, trace, r, request: DetectionRequest, settings: ValiditySettings,
+              envelope, true, ct) -> scoring.FrameScore:
+    """The frame's score had validity used ``settings``: the same estimate, judged again."""
+    out = scoring.FrameScore(fs.klass, fs.carrier_type, fs.bucket, fs.in_envelope, fs.has_target, False, fs.code,
+                             true_depth_mm=fs.true_depth_mm, true_yaw_deg=fs.true_yaw_deg, ref_depth_mm=fs.ref_depth_mm)
+    if trace.estimate is None or r.landmarks is None:  # answered before pose estimation (bad request, detector)
+        return out
+    verdict = judge(trace.estimate, r.landmarks, request.expected, settings, envelope)
+    out.code, out.failed_checks = verdict.code.name, verdict.failed
+    out.valid = verdict.code.name == "OK"
+    if out.valid and true is not None:
+        _score_pose(out, trace.estimate.pose, true, ct)
+    return out
 
 
 def _cls_order(item: tuple[str, Any]) -> int:

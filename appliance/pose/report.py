@@ -89,6 +89,18 @@ def print_report(summary: dict, methods: list[str]) -> None:
           "per frame (its hardware)")
 
 
+def print_sweep(setting: str, current: object, per_value: dict[str, dict]) -> None:
+    """Availability against false-valid rate for each value of one validity setting (eval --sweep)."""
+    lo, hi = scoring.TARGET_DEPTH_MM
+    print(f"\n== sweep of validity.{setting} (ours, frames at {lo / 1000:.1f}-{hi / 1000:.1f} m; configured: {current})")
+    print(f"{'value':>10} {'avail':>8} {'false-valid':>17} {'in-tol':>8} {'no-car ok':>10}  most frequent refusals")
+    for label, s in per_value.items():
+        refusals = ", ".join(f"{k} {v}" for k, v in list(s["refusals_by_check"].items())[:5])
+        print(f"{label:>10} {_p(s['availability']):>8} {s['false_valid']:>6} ({_f(100 * s['false_valid_rate'], '.2f'):>6} %) "
+              f"{_p(s['within_tolerance_frames']):>8} {_p(s['no_carrier_not_valid']):>10}  {refusals}")
+    print("false-valid: valid but out of tolerance, or valid without a carrier, among all frames of the range")
+
+
 def plots(scores: dict[str, list[scoring.FrameScore]], out_dir: Path, labels: dict[str, str]) -> list[Path]:
     """error_vs_distance.png and error_vs_yaw.png: |error| of valid results per method."""
     try:

@@ -66,3 +66,38 @@ def test_summary_counts_why_in_envelope_frames_were_refused():
     assert s["refused_in_envelope"] == 2
     assert s["refusals_by_check"] == {"yaw_uncertainty": 2, "edges": 1}
     assert s["refusals_by_sole_check"] == {"yaw_uncertainty": 1}
+
+
+def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 8, seed=321, split="test", resolution=(640, 480), catalogue=catalogue)
+    summary = tmp_path / "summary.json"
+    rc = main(["eval", str(ds), "--detector", "oracle:0.3", "--method", "ours", "--json", str(summary),
+               "--sweep", "min_landmark_confidence=0.5,1.01"])
+    assert rc == 2  # 1.01 is above the setting's limit of 1: refused before any frame is run
+    assert "min_landmark_confidence" in capsys.readouterr().err
+
+    rc = main(["eval", str(ds), "--detector", "oracle:0.3", "--method", "ours", "--json", str(summary),
+               "--sweep", "validity.uncertainty_sigmas=3,0"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "sweep of validity.uncertainty_sigmas" in out
+    s = json.loads(summary.read_text())
+    sweep = s["sweep"]
+    assert sweep["setting"] == "uncertainty_sigmas" and sweep["current"] == 3.0
+    same, none = sweep["values"]["3"], sweep["values"]["0"]
+    # the configured value judges exactly as the run itself did (frames at 0.8-3.0 m)
+    availability = [t for t in s["methods"]["ours"]["targets"] if t["target"].startswith("availability")][0]
+    assert f"{same['availability']:.2%}" == availability["measured"]
+    assert same["valid"] > 0
+    # zero sigmas: no uncertainty check can refuse, so at least as many frames pass
+    assert none["valid"] >= same["valid"]
+    assert not any(k.endswith("_uncertainty") for k in none["refusals_by_check"])
+
+
+def test_eval_sweep_names_an_unknown_setting(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    assert main(["eval", str(ds), "--detector", "oracle", "--sweep", "no_such_thing=1"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_thing" in err and "uncertainty_sigmas" in err
