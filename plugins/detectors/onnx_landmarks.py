@@ -128,13 +128,9 @@ class OnnxLandmarkDetector(LandmarkDetector):
 
     def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
                vehicle_from_camera: RigidTransform, hint: np.ndarray | None = None) -> Landmarks:
-        if self._session is None or self.info is None:
-            raise OperationError("landmark detector used before load()")
+        c2v, ref = self._request_geometry(carrier, expected, vehicle_from_camera)
         o, spec = self.options, self.info.spec
-        c2v = vehicle_from_camera.inverse()
         color, depth, scale = frame.color, frame.depth, frame.depth_scale_mm
-        intr = frame.intrinsics
-        ref = pp.reference_depth_mm(carrier, expected, c2v)
         hint_passes = 0
         if hint is not None:
             # Where the corners were moments ago: one refinement-style pass there replaces the
@@ -153,14 +149,19 @@ class OnnxLandmarkDetector(LandmarkDetector):
                vehicle_from_camera: RigidTransform) -> np.ndarray | None:
         """The search without its refinement pass: where to put the refinement crop in a later
         frame (``detect(hint=...)``); None when the corners were not confidently found."""
-        if self._session is None or self.info is None:
-            raise OperationError("landmark detector used before load()")
-        c2v = vehicle_from_camera.inverse()
-        ref = pp.reference_depth_mm(carrier, expected, c2v)
+        c2v, ref = self._request_geometry(carrier, expected, vehicle_from_camera)
         uv, conf, _ = self._search(frame, carrier, expected, c2v, ref, 0)
         if not np.all(np.isfinite(uv)) or not conf.min() >= self.options.recrop_confidence:
             return None
         return uv
+
+    def _request_geometry(self, carrier: CarrierType, expected: Pose,
+                          vehicle_from_camera: RigidTransform) -> tuple[RigidTransform, float]:
+        """camera_from_vehicle and the reference depth of the request (the zero of the normalised depth)."""
+        if self._session is None or self.info is None:
+            raise OperationError("landmark detector used before load()")
+        c2v = vehicle_from_camera.inverse()
+        return c2v, pp.reference_depth_mm(carrier, expected, c2v)
 
     def _search(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose, c2v: RigidTransform, ref: float,
                 refine_passes: int) -> tuple[np.ndarray, np.ndarray, int]:
