@@ -1,0 +1,33 @@
+"""ViewGeometry's partial back-projections agree with the full one (the pose path uses them for speed)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from appliance.geometry import CameraIntrinsics, CameraMounting
+from appliance.pose.face import ViewGeometry
+
+VIEW = ViewGeometry(CameraIntrinsics(848, 480, 421.5, 421.3, 424.7, 239.5),
+                    CameraMounting(x_mm=150.0, y_mm=20.0, z_mm=500.0, roll_deg=0.7, pitch_deg=8.0,
+                                   yaw_deg=-2.0).vehicle_from_camera())
+
+
+def test_floor_xy_and_heights_are_the_points_components():
+    rng = np.random.default_rng(3)
+    u, v = rng.uniform(0, 847, 500), rng.uniform(0, 479, 500)
+    z = rng.uniform(500, 4000, 500)
+    P = VIEW.points(u, v, z)
+    x, y = VIEW.floor_xy(u, v, z)
+    np.testing.assert_allclose(x, P[:, 0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(y, P[:, 1], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(VIEW.heights(u, v, z), P[:, 2], rtol=0, atol=1e-9)
+
+
+def test_points_lie_on_the_pixel_rays_at_the_camera_depth():
+    u, v, z = np.array([0.0, 424.7, 847.0]), np.array([0.0, 239.5, 479.0]), np.array([1000.0, 2000.0, 3000.0])
+    P = VIEW.points(u, v, z)
+    cam = (P - VIEW.centre) @ VIEW.vehicle_from_camera.R    # back into the camera frame
+    np.testing.assert_allclose(cam[:, 2], z, atol=1e-9)
+    k = VIEW.intrinsics
+    np.testing.assert_allclose(k.fx * cam[:, 0] / cam[:, 2] + k.cx, u, atol=1e-9)
+    np.testing.assert_allclose(k.fy * cam[:, 1] / cam[:, 2] + k.cy, v, atol=1e-9)
