@@ -117,7 +117,8 @@ def refine_edges(
     np.cumsum(on, axis=1, out=c_on[:, 1:])
     np.cumsum(off, axis=1, out=c_off[:, 1:])
     e = np.arange(L, n_col - L + 1)
-    score = ((c_off[:, e] - c_off[:, e - L]) + (c_on[:, e + L] - c_on[:, e])) / (2.0 * L)
+    m = e.size  # the window sums below are slices of the cumulative sums: e - L, e, e + L
+    score = ((c_off[:, L:L + m] - c_off[:, :m]) + (c_on[:, 2 * L:2 * L + m] - c_on[:, L:L + m])) / (2.0 * L)
     score -= 1e-3 * np.abs(e - S)[None, :] / S  # ties: nearest to the prediction
     best = np.argmax(score, axis=1)
     found = score[ar, best] >= p.min_score
@@ -146,7 +147,9 @@ def refine_edges(
     # the lateral coordinate of every row's depth and colour edge on the face plane, in one go
     u_both = np.concatenate([u_depth, u_col])
     v_both = np.concatenate([rows, rows]).astype(np.float64)
-    s_both = view.points(u_both, v_both, view.plane_depth(u_both, v_both, normal_xy, rho))[:, :2] @ tangent(normal_xy)
+    x_both, y_both = view.floor_xy(u_both, v_both, view.plane_depth(u_both, v_both, normal_xy, rho))
+    along = tangent(normal_xy)
+    s_both = x_both * along[0] + y_both * along[1]
     s_depth, s_col = s_both[:n], s_both[n:]
     out = []
     for side_sel in (~right, right):
