@@ -59,6 +59,7 @@ class Pipeline:
         self.envelope = envelope or Envelope()
         self.method = method
         self.estimator = PoseEstimator(self.pose_settings, self.validity)
+        self.estimator.prepare(catalogue)
         self.paper = PaperPositioner(self.pose_settings)
 
     def process(self, frame: RGBDFrame, request: DetectionRequest,

@@ -18,6 +18,7 @@ validity then judges all of it. Nothing here decides VALID.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,9 +27,9 @@ from appliance.catalogue import CarrierType
 from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
 from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent
-from appliance.pose.face import FaceModel, ViewGeometry, apply_h, face_model, homography
+from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_model, homography
 from appliance.pose.fuse import Fused, fuse
-from appliance.pose.neighbours import Neighbour, find_neighbours
+from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels
 from appliance.pose.plane import LineFit, fit_face_line
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
@@ -70,6 +71,12 @@ class PoseEstimator:
         s = self.settings
         self._pair_draws = np.random.default_rng(s.random_seed).random((s.plane_ransac_iterations, 2))
 
+    def prepare(self, carriers: Iterable[CarrierType]) -> None:
+        """Build the face models (and what the neighbour search derives from them) of these types
+        now, at start-up: on first use they cost 1-13 ms, which would land on a PLC request."""
+        for carrier in carriers:
+            solid_levels(face_model(carrier))
+
     def noise_mm(self, z_mm: float) -> float:
         return self.settings.depth_noise_at_1m_mm * (z_mm / 1000.0) ** 2
 
@@ -106,21 +113,21 @@ class PoseEstimator:
             return est
         stride = max(1, int(math.ceil(math.sqrt((u1 - u0) * (v1 - v0) / s.max_grid_pixels))))
         cols, rows = np.arange(u0, u1, stride), np.arange(v0, v1, stride)
-        ui, vi = np.tile(cols, rows.size), np.repeat(rows, cols.size)
-        fy, fz = apply_h(Hinv, ui.astype(np.float64), vi.astype(np.float64))
+        fy, fz = apply_h_grid(Hinv, cols, rows)
         cells = fm.cell_index(fy, fz)  # face-map cell of every grid pixel, for the solid and region lookups
         pick = np.flatnonzero(fm.solid_at(cells, s.face_mask_margin_px * mm_px))
         if pick.size < 8:
             est.failure = "no solid face area inside the landmarks"
             return est
-        d = frame.depth[vi[pick], ui[pick]] * frame.depth_scale_mm
+        vi, ui = rows[pick // cols.size], cols[pick % cols.size]
+        d = frame.depth[vi, ui] * frame.depth_scale_mm
         ok = (d >= s.min_valid_depth_mm) & (d <= s.max_valid_depth_mm)
         est.depth_coverage = float(ok.mean())
-        pick, d = pick[ok], d[ok]
+        pick, ui, vi, d = pick[ok], ui[ok], vi[ok], d[ok]
         if d.size > s.plane_max_points:
             keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
-            pick, d = pick[keep], d[keep]
-        ui, vi, cells = ui[pick], vi[pick], cells[pick]
+            pick, ui, vi, d = pick[keep], ui[keep], vi[keep], d[keep]
+        cells = cells[pick]
         est.n_points = int(d.size)
         if d.size < 8:
             est.failure = "too few depth pixels on the face"

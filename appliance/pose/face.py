@@ -138,6 +138,15 @@ def apply_h(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np
     return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
 
 
+def apply_h_grid(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``apply_h`` on the grid of every (x[j], y[i]), flattened row by row (y outer): each term is
+    linear in x or in y, so three broadcast sums replace the per-point products."""
+    w = (H[2, 0] * x)[None, :] + (H[2, 1] * y + H[2, 2])[:, None]
+    px = (H[0, 0] * x)[None, :] + (H[0, 1] * y + H[0, 2])[:, None]
+    py = (H[1, 0] * x)[None, :] + (H[1, 1] * y + H[1, 2])[:, None]
+    return (px / w).ravel(), (py / w).ravel()
+
+
 @dataclass(frozen=True, slots=True)
 class ViewGeometry:
     """Camera model of one frame in the vehicle frame: centre and per-pixel rays."""

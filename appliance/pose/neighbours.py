@@ -30,7 +30,7 @@ class Neighbour:
 _LEVELS: dict[int, tuple[FaceModel, np.ndarray]] = {}
 
 
-def _solid_levels(fm: FaceModel, n: int = 3) -> np.ndarray:
+def solid_levels(fm: FaceModel, n: int = 3) -> np.ndarray:
     """Heights (mm) where the face is solid across most of its width, away from the floor (cached)."""
     hit = _LEVELS.get(id(fm))
     if hit is not None and hit[0] is fm:
@@ -61,7 +61,7 @@ def find_neighbours(frame: RGBDFrame, view: ViewGeometry, fm: FaceModel, normal_
                     s_left: float, s_right: float, mm_per_px: float, max_gap_mm: float,
                     window_mm: float) -> list[Neighbour]:
     t = tangent(normal_xy)
-    levels = _solid_levels(fm)
+    levels = solid_levels(fm)
     step = max(mm_per_px, 2.0)
     reach = max_gap_mm + 0.5 * fm.width_mm
     deltas = np.arange(step, reach + step, step)

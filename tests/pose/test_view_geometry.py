@@ -31,3 +31,15 @@ def test_points_lie_on_the_pixel_rays_at_the_camera_depth():
     k = VIEW.intrinsics
     np.testing.assert_allclose(k.fx * cam[:, 0] / cam[:, 2] + k.cx, u, atol=1e-9)
     np.testing.assert_allclose(k.fy * cam[:, 1] / cam[:, 2] + k.cy, v, atol=1e-9)
+
+
+def test_homography_on_a_grid_equals_it_point_by_point():
+    from appliance.pose.face import apply_h, apply_h_grid, homography
+
+    H = homography(np.array([[600.0, 144.0], [-600.0, 144.0], [-600.0, 0.0], [600.0, 0.0]]),
+                   np.array([[210.3, 300.2], [640.8, 290.9], [650.1, 340.7], [205.5, 352.4]]))
+    cols, rows = np.arange(200, 660, 3), np.arange(280, 360, 3)
+    gx, gy = apply_h_grid(H, cols, rows)
+    px, py = apply_h(H, np.tile(cols, rows.size).astype(float), np.repeat(rows, cols.size).astype(float))
+    np.testing.assert_allclose(gx, px, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(gy, py, rtol=1e-12, atol=1e-9)
