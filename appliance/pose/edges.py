@@ -125,7 +125,7 @@ def refine_edges(
     # Hidden: the predicted edge is off the image, or the pixels there are nearer than the face (occluder).
     mid = slice(S - 2, S + 3)
     nearer = (z[:, mid] > 0) & (z[:, mid] < zp[:, mid] - p.on_plane_mm)
-    hidden = ~in_img[:, S] | (nearer.sum(axis=1) >= 3)
+    hidden = ~in_img[:, S] | (np.count_nonzero(nearer, axis=1) >= 3)
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
     u_depth = U[:, 0] + eb - 0.5
     # Colour step nearest the depth edge, sub-pixel by a parabola through |step|.
@@ -153,21 +153,22 @@ def refine_edges(
     s_depth, s_col = s_both[:n], s_both[n:]
     out = []
     for side_sel in (~right, right):
-        searched = int(side_sel.sum())
+        searched = int(np.count_nonzero(side_sel))
         if searched == 0:
             out.append(EdgeFit(math.nan, math.inf, 0, 0, 0, 0))
             continue
         f = found & side_sel
-        n_hidden = int((hidden & ~found & side_sel).sum())
-        n_found = int(f.sum())
+        n_hidden = int(np.count_nonzero(hidden & ~found & side_sel))
+        n_found = int(np.count_nonzero(f))
         if n_found == 0:
             out.append(EdgeFit(math.nan, math.inf, 0, searched, 0, n_hidden))
             continue
         cok = colour_ok & side_sel
-        use_colour = int(cok.sum()) >= 0.5 * n_found
+        n_colour = int(np.count_nonzero(cok))
+        use_colour = n_colour >= 0.5 * n_found
         sel = cok if use_colour else f
         out.append(_robust_edge(s_col[sel] if use_colour else s_depth[sel], mm_per_px, p, searched,
-                                int(sel.sum()) if use_colour else 0, n_hidden))
+                                n_colour if use_colour else 0, n_hidden))
     return out[0], out[1]
 
 

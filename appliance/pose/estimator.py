@@ -122,7 +122,7 @@ class PoseEstimator:
         vi, ui = rows[pick // cols.size], cols[pick % cols.size]
         d = frame.depth[vi, ui] * frame.depth_scale_mm
         ok = (d >= s.min_valid_depth_mm) & (d <= s.max_valid_depth_mm)
-        est.depth_coverage = float(ok.mean())
+        est.depth_coverage = np.count_nonzero(ok) / ok.size
         pick, ui, vi, d = pick[ok], ui[ok], vi[ok], d[ok]
         if d.size > s.plane_max_points:
             keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
@@ -148,8 +148,9 @@ class PoseEstimator:
         # support nor contradict the face. Points behind it, where the face should be solid, contradict it.
         signed = px * normal[0] + py * normal[1] - rho
         occluded = signed < -inlier
-        est.occluded_share = float(occluded.mean())
-        n_vis = int((~occluded).sum())
+        n_occluded = int(np.count_nonzero(occluded))
+        est.occluded_share = n_occluded / occluded.size
+        n_vis = occluded.size - n_occluded
         est.visible_inlier_share = line.n_inliers / n_vis if n_vis else 0.0
 
         # Lateral evidence: side edges, else the landmarks on the plane.
@@ -166,7 +167,7 @@ class PoseEstimator:
         lm_width = 0.5 * ((lm_s[0] - lm_s[1]) + (lm_s[3] - lm_s[2]))
         fused: Fused = fuse(line, normal, rho, fm.width_mm, view.centre,
                             est.left if good_l else None, est.right if good_r else None,
-                            float(np.mean(lm_s)), s.landmark_sigma_px * mm_px / 2.0)
+                            float(lm_s.sum()) / lm_s.size, s.landmark_sigma_px * mm_px / 2.0)
         k = s.uncertainty_scale
         est.pose, est.lateral_source = fused.pose, fused.source
         est.sigma = Pose(fused.sigma.depth_mm * k, fused.sigma.offset_mm * k, fused.sigma.yaw_deg * k)
@@ -238,13 +239,14 @@ def _regions_estimate(reg: np.ndarray, px: np.ndarray, py: np.ndarray, centre_s:
     mx = np.bincount(ru, weights=px[used], minlength=n_regions)[present] / counts[present]
     my = np.bincount(ru, weights=py[used], minlength=n_regions)[present] / counts[present]
     if np.ptp(my) < 1.0:
-        return None, int(present.sum())
+        return None, int(np.count_nonzero(present))
     # least-squares line x = a + b y through the region means (closed form: a handful of points)
-    dmy = my - my.mean()
-    b = float(dmy @ (mx - mx.mean()) / (dmy @ dmy))
-    a = float(mx.mean() - b * my.mean())
+    mx0, my0 = float(mx.sum()) / mx.size, float(my.sum()) / my.size
+    dmy = my - my0
+    b = float(dmy @ (mx - mx0) / (dmy @ dmy))
+    a = mx0 - b * my0
     yaw = -math.atan(b)
     # Origin: the fused lateral position, moved onto this estimate's line.
     o = rho * normal + centre_s * t
     x_at = a + b * o[1]
-    return Pose(float(x_at), float(o[1]), math.degrees(yaw)), int(present.sum())
+    return Pose(float(x_at), float(o[1]), math.degrees(yaw)), int(np.count_nonzero(present))

@@ -87,8 +87,8 @@ def find_neighbours(frame: RGBDFrame, view: ViewGeometry, fm: FaceModel, normal_
     zm = frame.depth[vi, ui] * frame.depth_scale_mm
     height = view.heights(ui.astype(float), vi.astype(float), zm)  # above the floor, of what the depth shows
     near = inside & (zm > 0) & (np.abs(zm - z_pred) < window_mm) & (height > 0.4 * levels[None, :])
-    visible_all = inside.mean(axis=1) > 0.5
-    col_all = near.sum(axis=1) >= max(1, math.ceil(levels.size / 2))
+    visible_all = np.count_nonzero(inside, axis=1) > 0.5 * inside.shape[1]
+    col_all = np.count_nonzero(near, axis=1) >= max(1, math.ceil(levels.size / 2))
     D = deltas.size
     found = []
     for side, s_edge, part in ((+1, s_left, slice(0, D)), (-1, s_right, slice(D, 2 * D))):

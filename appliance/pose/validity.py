@@ -107,7 +107,7 @@ def student_t_multiplier(z: float, dof: float) -> float:
 def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySettings,
           envelope: EnvelopeLike) -> Verdict:
     conf = np.asarray(landmarks.confidence, dtype=float)
-    mean_conf = float(np.mean(conf)) if conf.size else 0.0
+    mean_conf = float(conf.sum()) / conf.size if conf.size else 0.0
     if not np.all(np.isfinite(conf)) or mean_conf < v.no_carrier_confidence:
         return Verdict(ResultCode.NO_CARRIER, 0.0, f"detector saw no carrier (landmark confidence {mean_conf:.2f})",
                        ("landmark_confidence",))
