@@ -109,11 +109,15 @@ async def _demo(args: argparse.Namespace) -> int:
     def observe(request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None, _arrived: float) -> None:
         seen[request.request_id].results.append((result, None if frame is None else frame.frame_number))
 
-    def truth(frame_number: int | None) -> Pose | None:
+    def truth(frame_number: int | None, carrier_type: str) -> Pose | None:
+        """The true pose of the requested type in that frame; None when the frame shows no such carrier
+        (a request made in the last frame of one approach is answered from the next one's first)."""
         if frame_number is None:
             return None
         gt = camera.ground_truth_for(frame_number)
-        return None if gt is None else gt.true_pose()
+        if gt is None or gt.request is None or gt.request.carrier_type != carrier_type:
+            return None
+        return gt.true_pose()
 
     print(f"carrier-appliance demo: camera {config.camera.plugin}, PLC {config.plc.plugin} on loopback, "
           f"landmarks {'ORACLE (ground truth, not the product)' if pipeline else config.detector.model_path.name}")
@@ -205,14 +209,14 @@ def _row(r, req, results, truth, catalogue) -> dict:
         code += " VALID"
     measured = Pose(block.depth, block.offset, block.yaw) if block is not None and block.status & 8 else None
     last_frame = results[-1][1] if results else None
-    true = truth(last_frame)
+    true = truth(last_frame, type_name)
     mode = "single"
     extra = ""
     errors = []
     if req.continuous_s > 0:
         mode = f"cont {req.continuous_s:g}s"
         for res, fn in results:
-            t = truth(fn)
+            t = truth(fn, type_name)
             if res.valid and t is not None:
                 errors.append(res.pose.minus(t))
         fps = len(results) / req.continuous_s if req.continuous_s else 0.0
@@ -224,7 +228,7 @@ def _row(r, req, results, truth, catalogue) -> dict:
         # read may lie a frame before or after it).
         last_valid = next(((res, fn) for res, fn in reversed(results) if res.valid), None)
         if last_valid is not None:
-            measured, true = last_valid[0].pose, truth(last_valid[1])
+            measured, true = last_valid[0].pose, truth(last_valid[1], type_name)
     elif measured is not None and true is not None:
         errors.append(measured.minus(true))
     proc = f"{block.processing_ms / 10:5.1f}" if block is not None and block.processing_ms else f"{'-':>5}"
