@@ -130,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
     if not refs:
         raise ApplianceError(f"{args.dataset}: no frames{f' in split {args.split}' if args.split else ''}")
     sweep = _parse_sweep(args.sweep, val_s) if args.sweep else None
+    if sweep and args.method == "paper":
+        raise ConfigError("--sweep judges our method's estimates again (the study's has no validity checks): "
+                          "use --method ours or both")
     ours_det, ours_label, paper_det, paper_label = _detectors(args, det_cfg)
     methods = ["ours", "paper"] if args.method == "both" else [args.method]
     pipes = {"ours": Pipeline(catalogue, ours_det, pose_s, val_s, envelope, "ours"),

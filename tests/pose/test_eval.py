@@ -101,3 +101,10 @@ def test_eval_sweep_names_an_unknown_setting(tmp_path, capsys, catalogue):
     assert main(["eval", str(ds), "--detector", "oracle", "--sweep", "no_such_thing=1"]) == 2
     err = capsys.readouterr().err
     assert "no_such_thing" in err and "uncertainty_sigmas" in err
+
+
+def test_eval_sweep_needs_our_method(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    assert main(["eval", str(ds), "--detector", "oracle", "--method", "paper", "--sweep", "uncertainty_sigmas=2"]) == 2
+    assert "--method ours or both" in capsys.readouterr().err
