@@ -26,16 +26,15 @@ class PnPResult:
 
 def _normal_equations(X: float, Y: float, psi: float, model: list[list[float]], intr: CameraIntrinsics,
                       A: list[list[float]], b: list[float], target: list[list[float]]
-                      ) -> tuple[list[list[float]], list[float], float, bool]:
-    """J^T J (3x3), J^T r (3), the sum of squared residuals of the corners' reprojection at
-    (X, Y, psi), with the analytic Jacobian, and whether every corner is in front of the camera.
+                      ) -> tuple[list[list[float]], list[float], float]:
+    """J^T J (3x3), J^T r (3) and the sum of squared residuals of the corners' reprojection at
+    (X, Y, psi), with the analytic Jacobian (a corner behind the camera counts as 1 mm in front).
     Plain floats, unrolled: four corners are far too few for numpy's per-call overhead."""
     c, s = math.cos(psi), math.sin(psi)
     fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
     b0, b1, b2 = b
     h00 = h01 = h02 = h11 = h12 = h22 = g0 = g1 = g2 = sse = 0.0
-    in_front = True
     for (mx, my, mz), (tu, tv) in zip(model, target):
         # vehicle-frame corner (X and Y shift it, psi turns it about z) and its derivative in psi
         px, py = c * mx - s * my + X, s * mx + c * my + Y
@@ -43,8 +42,7 @@ def _normal_equations(X: float, Y: float, psi: float, model: list[list[float]], 
         x = a00 * px + a01 * py + a02 * mz + b0
         y = a10 * px + a11 * py + a12 * mz + b1
         z = a20 * px + a21 * py + a22 * mz + b2
-        if z < 1.0:
-            in_front, z = False, 1.0
+        z = max(z, 1.0)
         xz, yz = x / z, y / z
         ru, rv = fx * xz + cx - tu, fy * yz + cy - tv
         sse += ru * ru + rv * rv
@@ -62,7 +60,7 @@ def _normal_equations(X: float, Y: float, psi: float, model: list[list[float]], 
         g0 += u0 * ru + v0 * rv
         g1 += u1 * ru + v1 * rv
         g2 += u2 * ru + v2 * rv
-    return [[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]], [g0, g1, g2], sse, in_front
+    return [[h00, h01, h02], [h01, h11, h12], [h02, h12, h22]], [g0, g1, g2], sse
 
 
 def solve_floor_pnp(
@@ -76,7 +74,7 @@ def solve_floor_pnp(
     target = np.asarray(landmarks_px, dtype=float).reshape(4, 2).tolist()
     X, Y, psi = float(initial.depth_mm), float(initial.offset_mm), math.radians(initial.yaw_deg)
     for _ in range(iterations):
-        JtJ, Jtr, _, _ = _normal_equations(X, Y, psi, model, intr, A, b, target)
+        JtJ, Jtr, _ = _normal_equations(X, Y, psi, model, intr, A, b, target)
         inv = _inverse3(JtJ)
         if inv is None:
             return None
@@ -85,8 +83,10 @@ def solve_floor_pnp(
         X, Y, psi = X + dx, Y + dy, psi + dpsi
         if abs(dx) < 0.2 and abs(dy) < 0.2 and abs(dpsi) < 5e-5:
             break
-    JtJ, _, sse, in_front = _normal_equations(X, Y, psi, model, intr, A, b, target)
-    if not (in_front and math.isfinite(sse) and X > 0):
+    # A corner behind the camera still gives a (useless) answer: it then disagrees with the
+    # depth-based pose and validity refuses; None would skip that check.
+    JtJ, _, sse = _normal_equations(X, Y, psi, model, intr, A, b, target)
+    if not (math.isfinite(sse) and X > 0):
         return None
     rms = math.sqrt(sse / 8.0)
     inv = _inverse3(JtJ)
