@@ -59,6 +59,7 @@ class PoseEstimate:
     height_mm: float = math.nan            # top minus bottom landmarks on the plane
     bottom_z_mm: float = math.nan          # bottom landmarks' height above the floor
     pnp: PnPResult | None = None
+    pnp_failed: bool = False               # the PnP cross-check ran and found no pose
     regions: Pose | None = None            # study-style regions (yaw, depth; offset from the fused lateral)
     regions_used: int = 0
     neighbours: list[Neighbour] = field(default_factory=list)
@@ -185,6 +186,7 @@ class PoseEstimator:
         if s.pnp_cross_check:
             est.pnp = solve_floor_pnp(pts, fm.corners_model(), frame.intrinsics, vehicle_from_camera,
                                       est.pose, s.landmark_sigma_px)
+            est.pnp_failed = est.pnp is None
         s_left = est.left.s_mm if good_l else fused.centre_s + fm.width_mm / 2
         s_right = est.right.s_mm if good_r else fused.centre_s - fm.width_mm / 2
         est.neighbours = find_neighbours(frame, view, fm, normal, rho, s_left, s_right, mm_px,

@@ -40,7 +40,8 @@ class PoseSettings(_Settings):
         40.0, gt=0, le=500, description="Edge refinement searches this far either side of each face edge, mm.")
     pnp_cross_check: bool = Field(
         True, description="Also solve the pose from the landmarks alone (PnP) and compare it with the depth "
-                          "estimate; their disagreement is checked by validity.max_disagreement_*.")
+                          "estimate; their disagreement is checked by validity.max_disagreement_*, and corners "
+                          "from which PnP finds no pose at all refuse.")
     random_seed: int = Field(
         0, ge=0, description="Seed of the RANSAC sampler, so that the same frame gives the same pose.")
     face_mask_margin_px: float = Field(

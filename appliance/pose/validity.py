@@ -170,6 +170,8 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
         if abs(d.depth_mm) > lim_x or abs(d.offset_mm) > lim_y or abs(d.yaw_deg) > lim_a:
             fail("pnp_agreement", f"landmark PnP differs by {d.depth_mm:+.0f} mm, {d.offset_mm:+.0f} mm, "
                                   f"{d.yaw_deg:+.1f} deg (limits {lim_x:.0f}, {lim_y:.0f}, {lim_a:.1f})")
+    elif est.pnp_failed:  # no independent confirmation is not a passed check
+        fail("pnp_agreement", "landmark PnP found no pose from these corners")
     if est.regions is not None:
         d = est.regions.minus(pose)
         if abs(d.depth_mm) > max(v.max_disagreement_mm, k * 3 * sigma.depth_mm) \

@@ -163,3 +163,13 @@ def test_paper_method_reports_every_computed_pose(catalogue, euro_frame):
     err = r.pose.minus(_pose(euro_frame))
     assert abs(err.depth_mm) < 100 and abs(err.offset_mm) < 100  # the study's method, not ours: coarse
     _ = Landmarks
+
+
+def test_a_pnp_cross_check_that_finds_no_pose_refuses(catalogue, euro_frame, monkeypatch):
+    import appliance.pose.estimator as estimator
+
+    assert _run(catalogue, euro_frame, euro_frame.landmarks_px).result.valid
+    monkeypatch.setattr(estimator, "solve_floor_pnp", lambda *a, **k: None)
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
+    assert not tr.result.valid
+    assert "pnp_agreement" in tr.result.failed_checks and "PnP found no pose" in tr.result.detail
