@@ -10,6 +10,7 @@ the same run, side by side.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -243,8 +244,7 @@ def _parse_sweep(text: str, base: ValiditySettings) -> tuple[str, dict[str, Vali
 def _rejudged(fs: scoring.FrameScore, trace, r, request: DetectionRequest, settings: ValiditySettings,
               envelope, true, ct) -> scoring.FrameScore:
     """The frame's score had validity used ``settings``: the same estimate, judged again."""
-    out = scoring.FrameScore(fs.klass, fs.carrier_type, fs.bucket, fs.in_envelope, fs.has_target, False, fs.code,
-                             true_depth_mm=fs.true_depth_mm, true_yaw_deg=fs.true_yaw_deg, ref_depth_mm=fs.ref_depth_mm)
+    out = dataclasses.replace(fs, valid=False, error=None, within=None, sigma=None)
     if trace.estimate is None or r.landmarks is None:  # answered before pose estimation (bad request, detector)
         return out
     verdict = judge(trace.estimate, r.landmarks, request.expected, settings, envelope)

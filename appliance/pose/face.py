@@ -170,14 +170,21 @@ class ViewGeometry:
 
     def floor_xy(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Vehicle-frame x and y of pixels with camera depth ``z_cam``: ``points(...)[..., :2]`` for less."""
-        k, R, c = self.intrinsics, self.vehicle_from_camera.R, self.centre
-        a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
-        return c[0] + (R[0, 0] * a + R[0, 1] * b + R[0, 2]) * z_cam, c[1] + (R[1, 0] * a + R[1, 1] * b + R[1, 2]) * z_cam
+        a, b = self._normalised(u, v)
+        return self._axis(0, a, b, z_cam), self._axis(1, a, b, z_cam)
 
     def heights(self, u: np.ndarray, v: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
         """Vehicle-frame z (height) of pixels with camera depth ``z_cam``: ``points(...)[..., 2]`` for less."""
-        k, R = self.intrinsics, self.vehicle_from_camera.R
-        return self.centre[2] + (R[2, 0] * (u - k.cx) / k.fx + R[2, 1] * (v - k.cy) / k.fy + R[2, 2]) * z_cam
+        return self._axis(2, *self._normalised(u, v), z_cam)
+
+    def _normalised(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = self.intrinsics
+        return (u - k.cx) / k.fx, (v - k.cy) / k.fy
+
+    def _axis(self, i: int, a: np.ndarray, b: np.ndarray, z_cam: np.ndarray) -> np.ndarray:
+        """Vehicle coordinate ``i`` of the points at normalised image coordinates (a, b), depth ``z_cam``."""
+        R = self.vehicle_from_camera.R
+        return self.centre[i] + (R[i, 0] * a + R[i, 1] * b + R[i, 2]) * z_cam
 
     def plane_depth(self, u: np.ndarray, v: np.ndarray, normal_xy: np.ndarray, rho: float) -> np.ndarray:
         """Camera depth at which each pixel's ray meets the vertical plane n.p = rho (inf when parallel)."""
