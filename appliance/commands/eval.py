@@ -176,6 +176,8 @@ def run(args: argparse.Namespace) -> int:
                 if r.valid and true is not None:
                     _score_pose(fs, r.pose, true, ct)
                     fs.sigma = r.uncertainty
+                elif true is not None and trace.raw_pose is not None:
+                    fs.refused_within = _within(trace.raw_pose, true, ct)
                 scores[m].append(fs)
                 if m == "ours" and sweep:
                     for label, settings in sweep[1].items():
@@ -223,6 +225,12 @@ def _score_pose(fs: scoring.FrameScore, pose, true, ct) -> None:
                                             tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
 
 
+def _within(pose, true, ct) -> bool:
+    tol = ct.tolerance
+    return all(pose_error_within_tolerance(pose.minus(true), true.depth_mm, tol.depth_pct or 1.0,
+                                           tol.offset_pct or 1.0, tol.yaw_deg or 1.0))
+
+
 def _parse_sweep(text: str, base: ValiditySettings) -> tuple[str, dict[str, ValiditySettings]]:
     """``SETTING=V1,V2,...`` -> (setting, {value as written: settings with it})."""
     name, sep, values = text.partition("=")
@@ -244,7 +252,7 @@ def _parse_sweep(text: str, base: ValiditySettings) -> tuple[str, dict[str, Vali
 def _rejudged(fs: scoring.FrameScore, trace, r, request: DetectionRequest, settings: ValiditySettings,
               envelope, true, ct) -> scoring.FrameScore:
     """The frame's score had validity used ``settings``: the same estimate, judged again."""
-    out = dataclasses.replace(fs, valid=False, error=None, within=None, sigma=None)
+    out = dataclasses.replace(fs, valid=False, error=None, within=None, sigma=None, refused_within=None)
     if trace.estimate is None or r.landmarks is None:  # answered before pose estimation (bad request, detector)
         return out
     verdict = judge(trace.estimate, r.landmarks, request.expected, settings, envelope)
@@ -252,6 +260,8 @@ def _rejudged(fs: scoring.FrameScore, trace, r, request: DetectionRequest, setti
     out.valid = verdict.code.name == "OK"
     if out.valid and true is not None:
         _score_pose(out, trace.estimate.pose, true, ct)
+    elif true is not None and trace.estimate.pose is not None:
+        out.refused_within = _within(trace.estimate.pose, true, ct)
     return out
 
 

@@ -61,6 +61,11 @@ def print_report(summary: dict, methods: list[str]) -> None:
             print(f"refused although the target is in the envelope: {refused} frames; failed checks (a frame may "
                   f"fail several): " + (", ".join(f"{k} {v}" for k, v in by.items()) or "none (no pose)")
                   + ("; the only failed check: " + ", ".join(f"{k} {v}" for k, v in sole.items()) if sole else ""))
+            a = ms["all"]
+            print(f"  their computed pose was within tolerance for {a['refused_pose_within']}, outside it for "
+                  f"{a['refused_pose_outside']}, none for {a['refused_no_pose']}; availability ceiling "
+                  f"{_p(a['availability_ceiling'])} (in-envelope frames whose pose was within tolerance, valid or "
+                  f"not: what a validity that refused only wrong poses would give)")
         cal = ms["all"].get("within_2_sigma")
         if cal and m == "ours":
             print(f"uncertainty check: |error| <= 2 sigma for {cal[0]:.1%} (depth), {cal[1]:.1%} (offset), "

@@ -71,6 +71,7 @@ class FrameScore:
     ref_depth_mm: float = math.nan  # true depth, or the expected one without a target
     stage_ms: dict[str, float] = field(default_factory=dict)
     failed_checks: tuple[str, ...] = ()  # validity checks that refused it
+    refused_within: bool | None = None  # not valid, target present: was the pose it computed within tolerance?
 
     @property
     def frame_within(self) -> bool:
@@ -132,6 +133,14 @@ def summarise(scores: list[FrameScore]) -> dict:
         if len(s.failed_checks) == 1:
             alone[s.failed_checks[0]] = alone.get(s.failed_checks[0], 0) + 1
     out["refused_in_envelope"] = len(refused)
+    # What refusing cost: a refused frame whose computed pose was within tolerance was lost availability;
+    # one outside it was a refusal that saved a wrong answer. A validity that refused exactly the latter
+    # would reach the estimator's ceiling.
+    out["refused_pose_within"] = sum(s.refused_within is True for s in refused)
+    out["refused_pose_outside"] = sum(s.refused_within is False for s in refused)
+    out["refused_no_pose"] = sum(s.refused_within is None for s in refused)
+    out["availability_ceiling"] = (sum(s.valid and s.frame_within for s in env) + out["refused_pose_within"]) \
+        / len(env) if env else math.nan
     out["refusals_by_check"] = dict(sorted(checks.items(), key=lambda kv: -kv[1]))
     out["refusals_by_sole_check"] = dict(sorted(alone.items(), key=lambda kv: -kv[1]))
     return out

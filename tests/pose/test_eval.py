@@ -55,17 +55,21 @@ def test_summary_counts_why_in_envelope_frames_were_refused():
 
     from appliance.domain import Pose
 
-    def frame(valid, failed=(), in_envelope=True):
+    def frame(valid, failed=(), in_envelope=True, refused_within=None):
         return FrameScore(klass="exact", carrier_type="euro_pallet", bucket="0.8-1.5 m", in_envelope=in_envelope,
                           has_target=True, valid=valid, code="OK" if valid else "LOW_CONFIDENCE",
                           error=Pose(0.0, 0.0, 0.0) if valid else None, within=(True, True, True) if valid else None,
-                          failed_checks=failed)
+                          failed_checks=failed, refused_within=refused_within)
 
-    s = summarise([frame(True), frame(False, ("yaw_uncertainty", "edges")), frame(False, ("yaw_uncertainty",)),
-                   frame(False, ("edges",), in_envelope=False)])
+    s = summarise([frame(True), frame(False, ("yaw_uncertainty", "edges"), refused_within=False),
+                   frame(False, ("yaw_uncertainty",), refused_within=True),
+                   frame(False, ("edges",), in_envelope=False, refused_within=True)])
     assert s["refused_in_envelope"] == 2
     assert s["refusals_by_check"] == {"yaw_uncertainty": 2, "edges": 1}
     assert s["refusals_by_sole_check"] == {"yaw_uncertainty": 1}
+    # one of the two refusals lost a right pose, the other saved a wrong one (out-of-envelope frames do not count)
+    assert (s["refused_pose_within"], s["refused_pose_outside"], s["refused_no_pose"]) == (1, 1, 0)
+    assert s["availability_ceiling"] == 2 / 3
 
 
 def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
@@ -93,6 +97,10 @@ def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
     # zero sigmas: no uncertainty check can refuse, so at least as many frames pass
     assert none["valid"] >= same["valid"]
     assert not any(k.endswith("_uncertainty") for k in none["refusals_by_check"])
+    # the ceiling depends on the estimates only, not on how they are judged
+    assert none["availability_ceiling"] == same["availability_ceiling"]
+    assert same["refused_pose_within"] + same["refused_pose_outside"] + same["refused_no_pose"] \
+        == same["refused_in_envelope"]
 
 
 def test_eval_sweep_names_an_unknown_setting(tmp_path, capsys, catalogue):
