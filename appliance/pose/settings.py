@@ -97,7 +97,10 @@ class ValiditySettings(_Settings):
     """Checks a pose must pass to be reported VALID; failing one gives LOW_CONFIDENCE or NO_CARRIER."""
 
     min_landmark_confidence: float = Field(
-        0.5, ge=0, le=1, description="Every one of the four landmarks needs at least this confidence (0..1).")
+        0.2, ge=0, le=1,
+        description="Every one of the four landmarks needs at least this confidence (0..1). Low: the pose rests on "
+                    "the depth plane and the side edges, and the 3D size, PnP and edge checks refuse wrong corners; "
+                    "a hidden corner alone should not refuse a frame (docs/commissioning.md, section 9).")
     face_width_tolerance_mm: float = Field(
         20.0, ge=0, description="The measured face width may differ from the catalogue's by this much, mm "
                                 "(the larger of this and face_width_tolerance_pct applies).")

@@ -83,6 +83,31 @@ def test_zero_confidence_landmarks_are_no_carrier(catalogue, euro_frame):
     assert r.code is ResultCode.NO_CARRIER
 
 
+class _FixedLandmarks:
+    """A detector that returns the given corners and confidences."""
+
+    def __init__(self, landmarks: Landmarks) -> None:
+        self.landmarks = landmarks
+
+    def detect(self, frame, carrier, expected, vehicle_from_camera):
+        return self.landmarks
+
+
+@pytest.mark.parametrize("weakest, valid", [(0.1, False), (0.3, True)])
+def test_one_unsure_corner_refuses_only_below_the_confidence_floor(catalogue, euro_frame, weakest, valid):
+    # the pose rests on the depth plane and the side edges: a corner the detector is unsure of (occluded,
+    # dark) costs nothing above validity.min_landmark_confidence (default 0.2), below it the frame is refused
+    conf = np.array([0.95, 0.95, weakest, 0.95])
+    det = _FixedLandmarks(Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), conf))
+    ct = catalogue.get("euro_pallet")
+    r = Pipeline(catalogue, det).process(euro_frame.frame, DetectionRequest(ct.code, euro_frame.request.expected),
+                                         euro_frame.vehicle_from_camera)
+    assert r.valid is valid, r.detail
+    assert ("landmark_confidence" in r.failed_checks) is not valid
+    if not valid:
+        assert r.code is ResultCode.LOW_CONFIDENCE and "landmark confidence 0.10 < 0.2" in r.detail
+
+
 def test_pose_outside_the_envelope_is_out_of_range(catalogue, euro_frame):
     true = _pose(euro_frame)
     far = Pose(true.depth_mm, true.offset_mm + 350.0, true.yaw_deg)
