@@ -9,7 +9,6 @@ then trains; ``DATASET[:SPLIT]`` arguments train on existing BOP-layout datasets
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import shlex
 import shutil
@@ -61,35 +60,23 @@ def _split(arg: str, default: str) -> tuple[str, str]:
     return arg, default
 
 
-def _generator_info(root: Path) -> dict:
-    for name in ("synth.json", "generator.json"):
-        p = root / name
-        if p.is_file():
-            try:
-                return json.loads(p.read_text(encoding="utf-8"))
-            except (OSError, json.JSONDecodeError):
-                return {}
-    return {}
+def _dataset_provenance(train_sets: list[tuple[str, str]], val_sets: list[tuple[str, str]]) -> dict:
+    """How the first training and validation splits were generated, from their synth.json (written by
+    ``synth`` and ``--generate``): ``generated_train`` / ``generated_val`` and the generator version,
+    for the model card. Empty for datasets from elsewhere."""
+    from appliance.synth.generator import read_provenance
 
-
-def _generator_version() -> dict:
-    """appliance version and, in a git checkout, the commit of the generator's code (dirty or not)."""
-    import subprocess
-
-    from appliance import __version__
-
-    out = {"package": "appliance.synth", "appliance_version": __version__}
-    repo = Path(__file__).resolve().parents[2]
-    try:
-        commit = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%H", "--", "appliance/synth"],
-                                capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--", "appliance/synth"],
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return out
-    if commit:
-        out["git_commit"] = commit
-        out["locally_modified"] = bool(dirty)
+    out: dict = {}
+    for key, sets in (("train", train_sets), ("val", val_sets)):
+        if not sets:
+            continue
+        root, split = sets[0]
+        entry = read_provenance(Path(root)).get("splits", {}).get(split)
+        if not isinstance(entry, dict):
+            continue
+        out[f"generated_{key}"] = {k: entry[k] for k in ("frames", "seed", "types", "seconds") if k in entry}
+        if key == "train" and isinstance(entry.get("generator"), dict):
+            out["generator"] = entry["generator"]
     return out
 
 
@@ -115,9 +102,6 @@ def run(args: argparse.Namespace) -> int:
             log.info("generating %d %s frames (seed %d, types %s) into %s", n, split, seed, ", ".join(types), data)
             generate(data, n, seed, split, types, catalogue=catalogue)
             log.info("generated %s in %.0f s", split, time.monotonic() - t0)
-            provenance[f"generated_{split}"] = {"frames": n, "seed": seed, "types": types,
-                                                "seconds": round(time.monotonic() - t0, 1)}
-        provenance["generator"] = _generator_version()
         train_sets = [(str(data), "train")]
         val_sets = val_sets or [(str(data), "val")]
     if not train_sets:
@@ -127,9 +111,7 @@ def run(args: argparse.Namespace) -> int:
     for root, _ in train_sets + val_sets:
         if not Path(root).is_dir():
             raise ApplianceError(f"train: dataset folder {root} does not exist")
-    gen = _generator_info(Path(train_sets[0][0]))
-    if gen:
-        provenance["generator"] = gen
+    provenance.update(_dataset_provenance(train_sets, val_sets))
     cfg = TrainConfig(train=train_sets, val=val_sets, out_dir=str(args.out), model_name=args.name, head=args.head,
                       channels=args.channels, use_colour=not args.no_colour, use_depth=not args.no_depth,
                       epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, variants=args.variants,

@@ -8,7 +8,10 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import subprocess
+import time
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -175,6 +178,7 @@ def generate(
     catalogue = catalogue or _default_catalogue()
     for t in types or []:
         catalogue.get(t)
+    started = time.monotonic()
     with DatasetWriter(out_dir, catalogue) as writer:
         writer.png_params = list(PNG_PARAMS)
         for i in range(frames):
@@ -188,7 +192,58 @@ def generate(
                 writer.close_scene(split, scene_id)
             if progress is not None:
                 progress(i + 1)
+    record_provenance(Path(out_dir), split, {
+        "frames": frames, "seed": seed, "types": list(types or catalogue.names()),
+        "resolution": f"{resolution[0]}x{resolution[1]}" if resolution else "mixed", "scene_size": scene_size,
+        "seconds": round(time.monotonic() - started, 1), "generator": generator_version()})
     return frames
+
+
+PROVENANCE_FILE = "synth.json"
+
+
+def record_provenance(root: Path, split: str, entry: dict[str, object]) -> None:
+    """Note in ROOT/synth.json how ``split`` was generated (seed, frames, types, generator version):
+    training copies it into the model card. Written once the split is complete; other splits' entries stay."""
+    path = root / PROVENANCE_FILE
+    data = read_provenance(root)
+    data.setdefault("splits", {})[split] = entry
+    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+
+
+def read_provenance(root: Path) -> dict:
+    """ROOT/synth.json, or {} when there is none (a dataset from elsewhere) or it cannot be read."""
+    path = root / PROVENANCE_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        log.warning("%s: cannot read the generator provenance (%s); it is rewritten", path, exc)
+        return {}
+    if not isinstance(data, dict) or not isinstance(data.get("splits", {}), dict):
+        log.warning("%s: not a generator provenance file; it is rewritten", path)
+        return {}
+    return data
+
+
+def generator_version() -> dict[str, object]:
+    """appliance version and, in a git checkout, the commit of the generator's code (dirty or not)."""
+    from appliance import __version__
+
+    out: dict[str, object] = {"package": "appliance.synth", "appliance_version": __version__}
+    repo = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%H", "--", "appliance/synth"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--", "appliance/synth"],
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return out
+    if commit:
+        out["git_commit"] = commit
+        out["locally_modified"] = bool(dirty)
+    return out
 
 
 def _tags(spec: SceneSpec) -> dict[str, object]:

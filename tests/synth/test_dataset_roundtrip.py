@@ -41,6 +41,30 @@ def test_generate_is_deterministic(tmp_path, catalogue):
         assert (tmp_path / "a/train/000000" / name).read_bytes() == (tmp_path / "b/train/000000" / name).read_bytes()
 
 
+def test_generate_records_how_each_split_was_made(tmp_path, catalogue):
+    import json
+
+    from appliance.commands.train import _dataset_provenance
+
+    generate(tmp_path, 2, seed=11, split="train", types=["klt_6280"], resolution=(640, 480), catalogue=catalogue)
+    generate(tmp_path, 1, seed=12, split="val", catalogue=catalogue)
+    info = json.loads((tmp_path / "synth.json").read_text())
+    train, val = info["splits"]["train"], info["splits"]["val"]
+    assert (train["frames"], train["seed"], train["types"], train["resolution"]) == (2, 11, ["klt_6280"], "640x480")
+    assert (val["frames"], val["seed"], val["resolution"]) == (1, 12, "mixed")
+    assert set(val["types"]) == set(catalogue.names())
+    assert train["generator"]["package"] == "appliance.synth"
+    # what training puts into the model card for a dataset made by `synth`
+    prov = _dataset_provenance([(str(tmp_path), "train")], [(str(tmp_path), "val")])
+    assert prov["generated_train"]["seed"] == 11 and prov["generated_val"]["frames"] == 1
+    assert prov["generator"] == train["generator"]
+    # a dataset from elsewhere has no provenance; a damaged file is rewritten, not fatal
+    assert _dataset_provenance([(str(tmp_path / "other"), "train")], []) == {}
+    (tmp_path / "synth.json").write_text("{not json")
+    generate(tmp_path, 1, seed=13, split="test", resolution=(640, 480), catalogue=catalogue)
+    assert list(json.loads((tmp_path / "synth.json").read_text())["splits"]) == ["test"]
+
+
 def test_synth_and_preview_commands(tmp_path, capsys):
     out = tmp_path / "ds"
     assert main(["synth", str(out), "--frames", "3", "--seed", "2", "--resolution", "640x480",
