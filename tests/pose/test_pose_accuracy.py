@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import generated
+from generated_frames import generated
 
 from appliance.domain import DetectionRequest, Pose
 from appliance.geometry import pose_error_within_tolerance

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import generated
+from generated_frames import generated
 from scene import Placed, Scene, landmarks_of, render
 
 from appliance.detector import LandmarkDetector
