@@ -168,7 +168,8 @@ def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:
         v = s["within_tolerance_frames"]
         res.append((f"within tolerance among valid, {k} >= 99.5 %", bool(v >= 0.995), f"{v:.2%}"))
     allf = summarise(scores)
-    res.append(("availability >= 98 %", bool(allf["availability"] >= 0.98), f"{allf['availability']:.2%}"))
+    res.append(("availability >= 98 %", bool(allf["availability"] >= 0.98),
+                f"{allf['availability']:.2%} (estimator ceiling {allf['availability_ceiling']:.2%})"))
     res.append(("false-valid <= 0.2 %", bool(allf["false_valid_rate"] <= 0.002), f"{allf['false_valid_rate']:.2%}"))
     nc = allf["no_carrier_not_valid"]
     res.append(("no-carrier frames never valid", bool(nc == 1.0) if not math.isnan(nc) else False,

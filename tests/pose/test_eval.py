@@ -92,7 +92,7 @@ def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
     same, none = sweep["values"]["3"], sweep["values"]["0"]
     # the configured value judges exactly as the run itself did (frames at 0.8-3.0 m)
     availability = [t for t in s["methods"]["ours"]["targets"] if t["target"].startswith("availability")][0]
-    assert f"{same['availability']:.2%}" == availability["measured"]
+    assert availability["measured"] == f"{same['availability']:.2%} (estimator ceiling {same['availability_ceiling']:.2%})"
     assert same["valid"] > 0
     # zero sigmas: no uncertainty check can refuse, so at least as many frames pass
     assert none["valid"] >= same["valid"]
