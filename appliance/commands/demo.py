@@ -138,6 +138,7 @@ async def _demo(args: argparse.Namespace) -> int:
                 req, at_s = item
                 await asyncio.sleep(max(0.0, t_plan + at_s - time.monotonic()))
             else:
+                await _clear_of_approach_end(service, camera)
                 req = _next_request(item, service, camera, catalogue, args.continuous_s)
             r = await sim.request(req)
             results = seen.get(r.request_id, Seen()).results
@@ -179,6 +180,20 @@ def _replay_plan(args: argparse.Namespace, catalogue) -> list | None:
                                 continuous_s=args.continuous_s if line["continuous"] else 0.0),
                      float(line["offset_s"]) - t0))
     return plan
+
+
+async def _clear_of_approach_end(service, camera, min_frames_left: int = 2) -> None:
+    """Wait while the synthetic camera is in the last frames of an approach: a request made there
+    is answered from the next approach's first frame, which shows another carrier type (a correct
+    NO_CARRIER, but not what a PLC asking about the carrier in front of it would see)."""
+    left = getattr(camera, "frames_left_in_approach", None)
+    if left is None:
+        return
+    for _ in range(200):  # a few frames at most; bounded in case the camera stalls
+        frame = service.hub.latest
+        if frame is None or left(frame.frame_number) >= min_frames_left:
+            return
+        await asyncio.sleep(0.01)
 
 
 def _next_request(kind: str, service, camera, catalogue, continuous_s: float):

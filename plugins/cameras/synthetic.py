@@ -115,6 +115,12 @@ class SyntheticCamera(CameraSource):
         """Ground truth of a recently delivered frame (None when unknown or long gone)."""
         return self._gt.get(frame_number)
 
+    def frames_left_in_approach(self, frame_number: int) -> int:
+        """How many frames of the same approach follow this one (0: the next frame starts another
+        approach, with another carrier). Every approach has exactly frames_per_approach frames."""
+        n = self.options.frames_per_approach
+        return n - 1 - frame_number % n
+
     def _grab(self, timeout_s: float) -> RGBDFrame:
         deadline = time.monotonic() + timeout_s
         with self._lock:

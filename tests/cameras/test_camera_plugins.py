@@ -221,6 +221,8 @@ async def test_synthetic_follows_an_approach_and_moves_to_the_next_type():
             gts.append(cam.ground_truth_for(f.frame_number))
         assert [g.frame_number for g in gts] == [0, 1, 2, 3]
         assert [g.request.carrier_type for g in gts] == ["euro_pallet"] * 3 + ["gitterbox"]
+        # the demo avoids asking in an approach's last frame, whose next frame shows the other type
+        assert [cam.frames_left_in_approach(g.frame_number) for g in gts] == [2, 1, 0, 2]
         depths = [g.true_pose().depth_mm for g in gts[:3]]
         assert depths[0] > depths[1] > depths[2]  # driving towards the carrier
         assert cam.approaches == 2
