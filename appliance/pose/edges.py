@@ -22,8 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from appliance.domain import RGBDFrame
-from appliance.pose.face import FaceModel, ViewGeometry, apply_h
-from appliance.pose.stats import median
+from appliance.pose.face import FaceModel, ViewGeometry
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,23 +76,35 @@ def refine_edges(
     z_hi = h - max(0.08 * h, 8.0)
     img_h, img_w = frame.depth.shape
     hw = fm.width_mm / 2.0
-    ua, va = apply_h(H_img_from_face, np.array([hw, hw, -hw, -hw]), np.array([z_hi, z_lo, z_hi, z_lo]))
-    side_rows, side_t = [], []
-    for i in (0, 2):  # left, right
-        v_min, v_max = max(math.ceil(min(va[i], va[i + 1])), 0), min(math.floor(max(va[i], va[i + 1])), img_h - 1)
-        rows = np.arange(v_min, v_max + 1) if v_max >= v_min else np.zeros(0, np.int64)
-        if rows.size > p.max_rows:
-            rows = rows[np.linspace(0, rows.size - 1, p.max_rows).round().astype(np.int64)]
-        dv = va[i + 1] - va[i]
-        t = (rows - va[i]) / dv if abs(dv) > 1e-9 else np.zeros(rows.size)
-        side_rows.append(rows)
-        side_t.append(ua[i] + t * (ua[i + 1] - ua[i]))
-    n_left, n_right = side_rows[0].size, side_rows[1].size
+    # The two edges' predicted rows and columns in plain floats: a handful of values each, for which
+    # numpy calls (several microseconds each on a cold cache) cost more than the arithmetic.
+    (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H_img_from_face.tolist()
+
+    def image_of(y: float, z: float) -> tuple[float, float]:  # face (y, z) -> pixel, as apply_h
+        w = h20 * y + h21 * z + h22
+        return (h00 * y + h01 * z + h02) / w, (h10 * y + h11 * z + h12) / w
+
+    side_rows: list[list[int]] = []
+    side_u: list[list[float]] = []
+    for y in (hw, -hw):  # left, right
+        (ua0, va0), (ua1, va1) = image_of(y, z_hi), image_of(y, z_lo)
+        v_min, v_max = max(math.ceil(min(va0, va1)), 0), min(math.floor(max(va0, va1)), img_h - 1)
+        rows_i = list(range(v_min, v_max + 1))
+        if len(rows_i) > p.max_rows:  # evenly spread, as np.linspace(0, n - 1, max_rows).round() picks them
+            step = (len(rows_i) - 1) / (p.max_rows - 1)
+            picks = [round(j * step) for j in range(p.max_rows - 1)] + [len(rows_i) - 1]
+            rows_i = [rows_i[j] for j in picks]
+        dv = va1 - va0
+        du = ua1 - ua0
+        side_rows.append(rows_i)
+        side_u.append([ua0 + ((r - va0) / dv) * du for r in rows_i] if abs(dv) > 1e-9 else [ua0] * len(rows_i))
+    n_left, n_right = len(side_rows[0]), len(side_rows[1])
     if n_left + n_right == 0:
         return EdgeFit(math.nan, math.inf, 0, 0, 0, 0), EdgeFit(math.nan, math.inf, 0, 0, 0, 0)
-    rows = np.concatenate(side_rows)
-    u_pred = np.concatenate(side_t)
-    right = np.arange(rows.size) >= n_left  # per row: does it search the right edge?
+    rows = np.array(side_rows[0] + side_rows[1], dtype=np.int64)
+    u_pred = np.array(side_u[0] + side_u[1], dtype=np.float64)
+    right = np.zeros(rows.size, dtype=bool)  # per row: does it search the right edge?
+    right[n_left:] = True
     n = rows.size
     ar = np.arange(n)
 
@@ -129,16 +140,22 @@ def refine_edges(
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
     u_depth = U[:, 0] + eb - 0.5
     # Colour step nearest the depth edge, sub-pixel by a parabola through |step|.
-    col = frame.color[V, Uc].astype(np.int16)
-    step = np.abs(np.diff(col, axis=1)).sum(axis=2, dtype=np.float64)  # (rows, n_col-1), boundary j+1
-    step[~(in_img[:, 1:] & in_img[:, :-1])] = 0.0
     # Stereo edges are fattened outwards (0-3 px) and never eroded into the face, so the colour edge
     # lies up to colour_search_px inside the depth edge and at most a pixel outside it.
     c = p.colour_search_px
     inward = np.where(right[:, None], np.arange(-c, 2)[None, :], np.arange(-1, c + 1)[None, :])
-    jc = np.clip((eb - 1)[:, None] + inward, 1, n_col - 3)
-    jbest = jc[ar, np.argmax(np.take_along_axis(step, jc, axis=1), axis=1)]
-    g0, gm, gp = step[ar, jbest], step[ar, jbest - 1], step[ar, jbest + 1]
+    jc = np.clip((eb - 1)[:, None] + inward, 1, n_col - 3)  # candidate boundaries (between columns j, j+1)
+    # Colour steps only on the window those candidates and their parabola neighbours need:
+    # boundaries base .. base + 2c + 3 of each row (the whole search width would cost 5-10 times more).
+    base = eb - c - 2
+    ucol = U[:, :1] + base[:, None] + np.arange(2 * c + 5)[None, :]
+    in_w = (ucol >= 0) & (ucol < img_w)
+    col = frame.color[rows[:, None], np.clip(ucol, 0, img_w - 1)].astype(np.int16)
+    step = np.abs(np.diff(col, axis=1)).sum(axis=2, dtype=np.float64)  # step[:, i]: boundary base + i
+    step[~(in_w[:, 1:] & in_w[:, :-1])] = 0.0
+    jbest = jc[ar, np.argmax(np.take_along_axis(step, jc - base[:, None], axis=1), axis=1)]
+    i0 = jbest - base
+    g0, gm, gp = step[ar, i0], step[ar, i0 - 1], step[ar, i0 + 1]
     den = gm - 2 * g0 + gp
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.clip(np.where(den < 0, 0.5 * (gm - gp) / den, 0.0), -0.5, 0.5)
@@ -150,40 +167,46 @@ def refine_edges(
     x_both, y_both = view.floor_xy(u_both, v_both, view.plane_depth(u_both, v_both, normal_xy, rho))
     along = tangent(normal_xy)
     s_both = x_both * along[0] + y_both * along[1]
-    s_depth, s_col = s_both[:n], s_both[n:]
+    # Per side, on at most max_rows values each: plain Python lists (see above).
+    found_l, colour_l, hidden_l = found.tolist(), colour_ok.tolist(), hidden.tolist()
+    s_depth_l, s_col_l = s_both[:n].tolist(), s_both[n:].tolist()
     out = []
-    for side_sel in (~right, right):
-        searched = int(np.count_nonzero(side_sel))
+    for lo, hi in ((0, n_left), (n_left, n)):
+        searched = hi - lo
         if searched == 0:
             out.append(EdgeFit(math.nan, math.inf, 0, 0, 0, 0))
             continue
-        f = found & side_sel
-        n_hidden = int(np.count_nonzero(hidden & ~found & side_sel))
-        n_found = int(np.count_nonzero(f))
-        if n_found == 0:
+        idx = range(lo, hi)
+        n_hidden = sum(1 for i in idx if hidden_l[i] and not found_l[i])
+        depth_rows = [i for i in idx if found_l[i]]
+        if not depth_rows:
             out.append(EdgeFit(math.nan, math.inf, 0, searched, 0, n_hidden))
             continue
-        cok = colour_ok & side_sel
-        n_colour = int(np.count_nonzero(cok))
-        use_colour = n_colour >= 0.5 * n_found
-        sel = cok if use_colour else f
-        out.append(_robust_edge(s_col[sel] if use_colour else s_depth[sel], mm_per_px, p, searched,
-                                n_colour if use_colour else 0, n_hidden))
+        colour_rows = [i for i in depth_rows if colour_l[i]]
+        use_colour = len(colour_rows) >= 0.5 * len(depth_rows)
+        values = [s_col_l[i] for i in colour_rows] if use_colour else [s_depth_l[i] for i in depth_rows]
+        out.append(_robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden))
     return out[0], out[1]
 
 
-def _robust_edge(s: np.ndarray, mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,
+def _median(values: list[float]) -> float:
+    v = sorted(values)
+    half = len(v) // 2
+    return v[half] if len(v) % 2 else 0.5 * (v[half - 1] + v[half])
+
+
+def _robust_edge(s: list[float], mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,
                  n_hidden: int) -> EdgeFit:
     """Robust mean of the rows' lateral edge coordinates; their scatter is the uncertainty."""
-    med = median(s)
-    dev = np.abs(s - med)
-    mad = median(dev) * 1.4826
-    sk = s[dev <= max(3.0 * mad, 0.5 * mm_per_px)]
-    n = sk.size
-    mean = float(sk.sum()) / n
-    spread = math.sqrt(float(((sk - mean) ** 2).sum()) / (n - 1)) if n > 2 else mm_per_px
+    med = _median(s)
+    dev = [abs(x - med) for x in s]
+    limit = max(3.0 * (_median(dev) * 1.4826), 0.5 * mm_per_px)
+    sk = [x for x, d in zip(s, dev) if d <= limit]
+    n = len(sk)
+    mean = sum(sk) / n
+    spread = math.sqrt(sum((x - mean) ** 2 for x in sk) / (n - 1)) if n > 2 else mm_per_px
     sigma = math.hypot(spread / math.sqrt(n), p.sigma_floor_px * mm_per_px)
-    return EdgeFit(mean, sigma, int(n), searched, colour_rows, n_hidden)
+    return EdgeFit(mean, sigma, n, searched, colour_rows, n_hidden)
 
 
 def _plane_depth_grid(view: ViewGeometry, U: np.ndarray, rows: np.ndarray, normal_xy: np.ndarray,
