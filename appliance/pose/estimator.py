@@ -30,7 +30,7 @@ from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent
 from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_model, homography
 from appliance.pose.fuse import Fused, fuse
 from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels
-from appliance.pose.plane import LineFit, fit_face_line
+from appliance.pose.plane import LineFit, evenly_spaced, fit_face_line
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.pose.stats import median
@@ -87,7 +87,8 @@ class PoseEstimator:
         fm = face_model(carrier)
         est = PoseEstimate(face=fm)
         pts = np.asarray(landmarks.points, dtype=float)
-        if not np.all(np.isfinite(pts)):
+        (tl, tr, br, bl) = corners = pts.tolist()  # plain floats for the few per-corner sums below
+        if not all(math.isfinite(c) for p in corners for c in p):
             est.failure = "landmarks are not finite"
             return est
         est.quad_area_px = quad_area(pts)
@@ -97,7 +98,6 @@ class PoseEstimator:
         except np.linalg.LinAlgError:
             est.failure = "landmarks are degenerate (no face homography)"
             return est
-        (tl, tr, br, bl) = pts.tolist()
         width_px = 0.5 * (math.hypot(tr[0] - tl[0], tr[1] - tl[1]) + math.hypot(br[0] - bl[0], br[1] - bl[1]))
         if width_px < 2:
             est.failure = "landmark quadrilateral is too small"
@@ -107,8 +107,9 @@ class PoseEstimator:
 
         # Grid over the quadrilateral's bounding box, clipped to the image.
         img_h, img_w = frame.depth.shape
-        u0, v0 = max(int(math.floor(pts[:, 0].min())), 0), max(int(math.floor(pts[:, 1].min())), 0)
-        u1, v1 = min(int(math.ceil(pts[:, 0].max())) + 1, img_w), min(int(math.ceil(pts[:, 1].max())) + 1, img_h)
+        us, vs = [c[0] for c in corners], [c[1] for c in corners]
+        u0, v0 = max(math.floor(min(us)), 0), max(math.floor(min(vs)), 0)
+        u1, v1 = min(math.ceil(max(us)) + 1, img_w), min(math.ceil(max(vs)) + 1, img_h)
         if u1 <= u0 or v1 <= v0:
             est.failure = "landmarks lie outside the image"
             return est
@@ -126,7 +127,7 @@ class PoseEstimator:
         est.depth_coverage = np.count_nonzero(ok) / ok.size
         pick, ui, vi, d = pick[ok], ui[ok], vi[ok], d[ok]
         if d.size > s.plane_max_points:
-            keep = np.linspace(0, d.size - 1, s.plane_max_points).astype(np.int64)
+            keep = evenly_spaced(d.size, s.plane_max_points)
             pick, ui, vi, d = pick[keep], ui[keep], vi[keep], d[keep]
         cells = cells[pick]
         est.n_points = int(d.size)
@@ -168,14 +169,14 @@ class PoseEstimator:
         lm_width = 0.5 * ((lm_s[0] - lm_s[1]) + (lm_s[3] - lm_s[2]))
         fused: Fused = fuse(line, normal, rho, fm.width_mm, view.centre,
                             est.left if good_l else None, est.right if good_r else None,
-                            float(lm_s.sum()) / lm_s.size, s.landmark_sigma_px * mm_px / 2.0)
+                            sum(lm_s) / len(lm_s), s.landmark_sigma_px * mm_px / 2.0)
         k = s.uncertainty_scale
         est.pose, est.lateral_source = fused.pose, fused.source
         est.sigma = Pose(fused.sigma.depth_mm * k, fused.sigma.offset_mm * k, fused.sigma.yaw_deg * k)
         if not good_l or not good_r:
             est.width_mm = lm_width if not (good_l or good_r) else est.width_mm
-        est.height_mm = float(0.5 * ((lm_z[0] - lm_z[3]) + (lm_z[1] - lm_z[2])))
-        est.bottom_z_mm = float(0.5 * (lm_z[2] + lm_z[3]))
+        est.height_mm = 0.5 * ((lm_z[0] - lm_z[3]) + (lm_z[1] - lm_z[2]))
+        est.bottom_z_mm = 0.5 * (lm_z[2] + lm_z[3])
 
         # Study-style reference regions on the same pixels: a second yaw and depth.
         # (inlier points only: the regions check the plane's yaw and depth against where the solid parts are)
@@ -221,11 +222,24 @@ def _noise_clusters(u: np.ndarray, v: np.ndarray, block_px: float) -> np.ndarray
     return (bu - bu0) * (int(bv.max()) - bv0 + 1) + (bv - bv0)
 
 
-def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[np.ndarray, np.ndarray]:
-    """Along-face coordinate and height of the landmark rays' intersections with the face plane."""
-    zp = view.plane_depth(pts[:, 0], pts[:, 1], normal, rho)
-    P = view.points(pts[:, 0], pts[:, 1], zp)
-    return P[:, :2] @ tangent(normal), P[:, 2]
+def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[list[float], list[float]]:
+    """Along-face coordinate and height of the landmark rays' intersections with the face plane
+    (``view.plane_depth`` and ``view.points`` for four points, in plain floats: cheaper than numpy calls)."""
+    k = view.intrinsics
+    R = view.vehicle_from_camera.R.tolist()
+    cx_, cy_, cz_ = view.centre.tolist()
+    nx, ny = float(normal[0]), float(normal[1])
+    m = [R[0][j] * nx + R[1][j] * ny for j in range(3)]  # the plane normal in camera coordinates
+    num = rho - (nx * cx_ + ny * cy_)
+    along, height = [], []
+    for u, v in pts.tolist():
+        a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+        z = num / (m[0] * a + m[1] * b + m[2])
+        px = cx_ + (R[0][0] * a + R[0][1] * b + R[0][2]) * z
+        py = cy_ + (R[1][0] * a + R[1][1] * b + R[1][2]) * z
+        along.append(-ny * px + nx * py)  # . tangent(normal)
+        height.append(cz_ + (R[2][0] * a + R[2][1] * b + R[2][2]) * z)
+    return along, height
 
 
 def _regions_estimate(reg: np.ndarray, px: np.ndarray, py: np.ndarray, centre_s: float, normal: np.ndarray,

@@ -121,15 +121,11 @@ def face_model(carrier: CarrierType) -> FaceModel:
 
 def homography(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """3x3 H with dst ~ H @ src for four point pairs (float64 DLT, no OpenCV float32 rounding)."""
-    A = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i in range(4):
-        x, y = src[i]
-        u, v = dst[i]
-        A[2 * i] = [x, y, 1, 0, 0, 0, -u * x, -u * y]
-        A[2 * i + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
-        b[2 * i], b[2 * i + 1] = u, v
-    h = np.linalg.solve(A, b)
+    rows, b = [], []
+    for (x, y), (u, v) in zip(np.asarray(src, dtype=float).tolist(), np.asarray(dst, dtype=float).tolist()):
+        rows += [[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y], [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]]
+        b += [u, v]
+    h = np.linalg.solve(np.array(rows), np.array(b))
     return np.append(h, 1.0).reshape(3, 3)
 
 

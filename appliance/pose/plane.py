@@ -84,17 +84,20 @@ def fit_face_line(
     # Hypotheses from random point pairs, scored on a subsample (same result, bounded cost).
     idx = np.minimum((pair_draws * n).astype(np.int64), n - 1)
     dy = y[idx[:, 0]] - y[idx[:, 1]]
-    good = np.abs(dy) > 1e-3 * (np.ptp(y) + 1.0)
+    good = np.abs(dy) > 1e-3 * (float(y.max() - y.min()) + 1.0)
     if not good.any():
         return None
     idx, dy = idx[good], dy[good]
     b = (x[idx[:, 0]] - x[idx[:, 1]]) / dy
-    b = np.clip(b, -3.0, 3.0)  # beyond +-72 deg is not a carrier face we could approach
+    b = np.minimum(np.maximum(b, -3.0), 3.0)  # beyond +-72 deg is not a carrier face we could approach
     c = x[idx[:, 0]] - b * y[idx[:, 0]]
-    sub = np.linspace(0, n - 1, min(n, max_hypothesis_points)).astype(np.int64)
-    # scoring in float32 (residuals of tens of mm, resolved to 1e-3 mm) halves the memory traffic
-    off = np.abs(x[sub].astype(np.float32) - (c.astype(np.float32)[:, None] + b.astype(np.float32)[:, None]
-                                              * y[sub].astype(np.float32)))
+    sub = evenly_spaced(n, min(n, max_hypothesis_points))
+    # Scoring in float32 (residuals of tens of mm, resolved to 1e-3 mm) halves the memory traffic, and
+    # in place: one (hypotheses x points) buffer instead of four.
+    off = b.astype(np.float32)[:, None] * y[sub].astype(np.float32)[None, :]
+    off += c.astype(np.float32)[:, None]
+    np.subtract(x[sub].astype(np.float32)[None, :], off, out=off)
+    np.abs(off, out=off)
     score = np.count_nonzero(off < (inlier_mm * np.sqrt(1.0 + b * b)).astype(np.float32)[:, None], axis=1)
     best = int(np.argmax(score))
     if score[best] < 4:
@@ -108,7 +111,7 @@ def fit_face_line(
         fit = _wls(x, y, w, inl)
         s = math.sqrt(1 + fit.b * fit.b)
         new = np.abs(x - fit.x0 - fit.b * (y - fit.y0)) < inlier_mm * s
-        if np.array_equal(new, inl):
+        if bool((new == inl).all()):  # (np.array_equal, without its Python-level checks)
             break
         fit, inl = None, new
     if fit is None:  # the inliers still changed at the last pass: fit the final set
@@ -116,6 +119,15 @@ def fit_face_line(
             return None
         fit = _wls(x, y, w, inl)
     return _cluster_robust(fit, x, y, w, clusters) if clusters is not None else fit
+
+
+def evenly_spaced(n: int, m: int) -> np.ndarray:
+    """``np.linspace(0, n - 1, m).astype(np.int64)`` (the same values) without linspace's Python overhead."""
+    if m < 2:
+        return np.zeros(m, dtype=np.int64)
+    out = (np.arange(m) * ((n - 1) / (m - 1))).astype(np.int64)
+    out[-1] = n - 1
+    return out
 
 
 def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray) -> LineFit:
