@@ -46,13 +46,19 @@ class FaceModel:
         return np.column_stack([np.zeros(4), yz])
 
     def cell_index(self, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Flat index into the face maps of each face point; points off the map get cell 0, which
-        lies in the maps' empty border (not solid, no region), so lookups need no separate mask."""
+        """Flat index into the face maps of each face point; points off the map get the nearest cell of
+        the maps' empty one-cell border (not solid, no region), so lookups need no separate mask."""
         nz, ny = self.solid_dist_mm.shape
-        iy = ((y + self.width_mm / 2.0) * (1.0 / _CELL_MM) + 1.0).astype(np.int64)
-        iz = (z * (1.0 / _CELL_MM) + 1.0).astype(np.int64)  # truncation: floor for >= 0, border cell 0 for (-1, 0)
-        inside = (iy.astype(np.uint64) < ny) & (iz.astype(np.uint64) < nz)
-        return np.where(inside, iz * ny + iy, 0)
+        # truncation: floor for >= 0, the border for (-1, 0); not finite (a pixel on the face's horizon) gives
+        # the most negative integer, clipped onto the border like every other point off the map
+        with np.errstate(invalid="ignore"):
+            iy = ((y + self.width_mm / 2.0) * (1.0 / _CELL_MM) + 1.0).astype(np.int64)
+            iz = (z * (1.0 / _CELL_MM) + 1.0).astype(np.int64)
+        np.clip(iy, 0, ny - 1, out=iy)
+        np.clip(iz, 0, nz - 1, out=iz)
+        iz *= ny
+        iz += iy
+        return iz
 
     def solid_at(self, cells: np.ndarray, margin_mm: float) -> np.ndarray:
         """Whether the points of ``cell_index`` lie on solid face, at least ``margin_mm`` from any hole or border."""

@@ -43,3 +43,21 @@ def test_homography_on_a_grid_equals_it_point_by_point():
     px, py = apply_h(H, np.tile(cols, rows.size).astype(float), np.repeat(rows, cols.size).astype(float))
     np.testing.assert_allclose(gx, px, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(gy, py, rtol=1e-12, atol=1e-9)
+
+
+def test_face_points_off_the_map_are_neither_solid_nor_in_a_region():
+    # cell_index clips every point off the face map, and a non-finite one (a pixel on the face plane's
+    # horizon), onto the maps' empty border: the lookups need no mask of their own
+    from appliance.catalogue import load_catalogue
+    from appliance.pose.face import face_model
+
+    fm = face_model(load_catalogue().get("euro_pallet"))
+    hw, h = fm.width_mm / 2.0, fm.height_mm
+    y = np.array([np.nan, np.inf, -np.inf, 1e30, -1e30, hw + 3.0, -hw - 3.0, 0.0, 0.0, 0.0])
+    z = np.array([50.0, 50.0, 50.0, 50.0, 50.0, 50.0, 50.0, -3.0, h + 3.0, np.nan])
+    cells = fm.cell_index(y, z)
+    assert cells.min() >= 0 and cells.max() < fm.solid_dist_mm.size
+    assert not fm.solid_at(cells, 0.0).any()
+    assert (fm.region_at(cells, 0.0) == -1).all()
+    # and a point well inside a solid block is solid
+    assert fm.solid(np.array([hw - 50.0]), np.array([h / 2.0]), 0.0).all()
