@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,17 +24,44 @@ from appliance.errors import DatasetError
 from appliance.geometry import CameraIntrinsics, RigidTransform, pose_from_model_to_camera
 
 
+class CarrierInView:
+    """Behaviour shared by the carriers of a dataset frame and of a recorded frame (``model_to_camera``)."""
+
+    __slots__ = ()
+    model_to_camera: RigidTransform
+
+    def pose(self, vehicle_from_camera: RigidTransform) -> Pose:
+        return pose_from_model_to_camera(self.model_to_camera, vehicle_from_camera.inverse())
+
+
+class RequestedTarget:
+    """Behaviour shared by a dataset sample and a recorded frame's ground truth: the carrier that
+    answers the frame's request, and its true pose (``carriers``, ``request``, ``vehicle_from_camera``)."""
+
+    __slots__ = ()
+    carriers: Sequence[CarrierInView]
+    request: FrameRequest | None
+    vehicle_from_camera: RigidTransform
+
+    @property
+    def target(self) -> Any:  # the carrier class of the subclass (GroundTruthCarrier, RecordedCarrier), or None
+        if self.request is None or self.request.target is None:
+            return None
+        return self.carriers[self.request.target]
+
+    def true_pose(self) -> Pose | None:
+        t = self.target
+        return None if t is None else t.pose(self.vehicle_from_camera)
+
+
 @dataclass(frozen=True, slots=True)
-class GroundTruthCarrier:
+class GroundTruthCarrier(CarrierInView):
     """One carrier in view: its type and BOP model-to-camera transform."""
 
     carrier_type: CarrierType
     model_to_camera: RigidTransform
     obj_id: int
     visible_fraction: float | None = None  # from scene_gt_info.json when present
-
-    def pose(self, vehicle_from_camera: RigidTransform) -> Pose:
-        return pose_from_model_to_camera(self.model_to_camera, vehicle_from_camera.inverse())
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,23 +81,13 @@ class SampleRef:
 
 
 @dataclass(slots=True)
-class Sample:
+class Sample(RequestedTarget):
     ref: SampleRef
     frame: RGBDFrame
     vehicle_from_camera: RigidTransform
     carriers: list[GroundTruthCarrier]
     request: FrameRequest | None
     extra: dict[str, Any] = field(default_factory=dict)  # unknown per-image keys, kept
-
-    @property
-    def target(self) -> GroundTruthCarrier | None:
-        if self.request is None or self.request.target is None:
-            return None
-        return self.carriers[self.request.target]
-
-    def true_pose(self) -> Pose | None:
-        t = self.target
-        return None if t is None else t.pose(self.vehicle_from_camera)
 
 
 def _read_json(path: Path) -> Any:

@@ -31,10 +31,10 @@ from typing import Any
 
 import numpy as np
 
-from appliance.dataset import FrameRequest
+from appliance.dataset import CarrierInView, FrameRequest, RequestedTarget
 from appliance.domain import DetectionRequest, Pose, RGBDFrame
 from appliance.errors import DatasetError, OperationError
-from appliance.geometry import CameraIntrinsics, CameraMounting, RigidTransform, pose_from_model_to_camera
+from appliance.geometry import CameraIntrinsics, CameraMounting, RigidTransform
 
 GT_FORMAT = "carrier-appliance/recording-gt"
 GT_VERSION = 1
@@ -64,20 +64,18 @@ def check_db3_path(path: Path | str) -> Path:
 
 
 @dataclass(frozen=True, slots=True)
-class RecordedCarrier:
-    """One carrier in view of a recorded frame: type name, BOP obj_id and model-to-camera transform."""
+class RecordedCarrier(CarrierInView):
+    """One carrier in view of a recorded frame: type name (no catalogue needed to read a recording),
+    BOP obj_id and model-to-camera transform."""
 
     carrier_type: str
     obj_id: int
     model_to_camera: RigidTransform
     visible_fraction: float | None = None
 
-    def pose(self, vehicle_from_camera: RigidTransform) -> Pose:
-        return pose_from_model_to_camera(self.model_to_camera, vehicle_from_camera.inverse())
-
 
 @dataclass(frozen=True, slots=True)
-class FrameGroundTruth:
+class FrameGroundTruth(RequestedTarget):
     """Ground truth of one recorded frame (looked up by the recording's frame number)."""
 
     frame_number: int
@@ -90,16 +88,6 @@ class FrameGroundTruth:
     @property
     def mounting(self) -> CameraMounting:
         return CameraMounting.from_vehicle_from_camera(self.vehicle_from_camera)
-
-    @property
-    def target(self) -> RecordedCarrier | None:
-        if self.request is None or self.request.target is None:
-            return None
-        return self.carriers[self.request.target]
-
-    def true_pose(self) -> Pose | None:
-        t = self.target
-        return None if t is None else t.pose(self.vehicle_from_camera)
 
     @staticmethod
     def from_sample(frame_number: int, timestamp_ms: float, sample: Any) -> FrameGroundTruth:
