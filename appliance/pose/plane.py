@@ -13,7 +13,6 @@ background that the landmark mask let in; weighted least squares on the inliers 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -171,4 +170,6 @@ def _cluster_robust(fit: LineFit, x: np.ndarray, y: np.ndarray, w: np.ndarray, c
     Syy = float((ws * dy) @ dy)
     var_a = max(fit.var_a, float(g0 @ g0) * corr / (W * W))
     var_b = max(fit.var_b, float(g1 @ g1) * corr / (Syy * Syy)) if Syy > 0 else fit.var_b
-    return dataclasses.replace(fit, var_a=var_a, var_b=var_b, n_clusters=nc)
+    # (dataclasses.replace, spelt out: it introspects the fields on every call)
+    return LineFit(fit.x0, fit.y0, fit.a, fit.b, var_a, var_b, fit.rms_mm, fit.n_points, fit.n_inliers,
+                   fit.inlier_mask, nc)
