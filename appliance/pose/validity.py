@@ -106,9 +106,9 @@ def student_t_multiplier(z: float, dof: float) -> float:
 
 def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySettings,
           envelope: EnvelopeLike) -> Verdict:
-    conf = np.asarray(landmarks.confidence, dtype=float)
-    mean_conf = float(conf.sum()) / conf.size if conf.size else 0.0
-    if not np.all(np.isfinite(conf)) or mean_conf < v.no_carrier_confidence:
+    conf = np.asarray(landmarks.confidence, dtype=float).ravel().tolist()  # four values: plain floats
+    mean_conf = sum(conf) / len(conf) if conf else 0.0
+    if not all(math.isfinite(c) for c in conf) or mean_conf < v.no_carrier_confidence:
         return Verdict(ResultCode.NO_CARRIER, 0.0, f"detector saw no carrier (landmark confidence {mean_conf:.2f})",
                        ("landmark_confidence",))
     if est.pose is None:
@@ -123,8 +123,8 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     def fail(name: str, why: str) -> None:
         failed.append((name, why))
 
-    if float(conf.min()) < v.min_landmark_confidence:
-        fail("landmark_confidence", f"landmark confidence {conf.min():.2f} < {v.min_landmark_confidence:g}")
+    if min(conf) < v.min_landmark_confidence:
+        fail("landmark_confidence", f"landmark confidence {min(conf):.2f} < {v.min_landmark_confidence:g}")
     q = _quad_problem(np.asarray(landmarks.points, dtype=float), v.min_quad_area_px)
     if q:
         fail("landmark_geometry", q)
@@ -191,10 +191,9 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
             fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}")
 
     # A second carrier beside it that answers the request as well.
-    ex = np.array([expected.depth_mm, expected.offset_mm])
-    ours = float(np.hypot(pose.depth_mm - ex[0], pose.offset_mm - ex[1]))
+    ours = math.hypot(pose.depth_mm - expected.depth_mm, pose.offset_mm - expected.offset_mm)
     for nb in est.neighbours:
-        theirs = float(np.hypot(*(nb.centre_xy - ex)))
+        theirs = math.hypot(float(nb.centre_xy[0]) - expected.depth_mm, float(nb.centre_xy[1]) - expected.offset_mm)
         if theirs < ours + v.min_separation_mm:
             side = "left" if nb.side > 0 else "right"
             fail("second_carrier", f"a carrier {nb.gap_mm:.0f} mm to the {side} is {theirs:.0f} mm from the expected "
