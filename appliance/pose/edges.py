@@ -23,6 +23,7 @@ import numpy as np
 
 from appliance.domain import RGBDFrame
 from appliance.pose.face import FaceModel, ViewGeometry
+from appliance.pose.stats import median_of_floats
 
 
 @dataclass(frozen=True, slots=True)
@@ -189,18 +190,12 @@ def refine_edges(
     return out[0], out[1]
 
 
-def _median(values: list[float]) -> float:
-    v = sorted(values)
-    half = len(v) // 2
-    return v[half] if len(v) % 2 else 0.5 * (v[half - 1] + v[half])
-
-
 def _robust_edge(s: list[float], mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,
                  n_hidden: int) -> EdgeFit:
     """Robust mean of the rows' lateral edge coordinates; their scatter is the uncertainty."""
-    med = _median(s)
+    med = median_of_floats(s)
     dev = [abs(x - med) for x in s]
-    limit = max(3.0 * (_median(dev) * 1.4826), 0.5 * mm_per_px)
+    limit = max(3.0 * (median_of_floats(dev) * 1.4826), 0.5 * mm_per_px)
     sk = [x for x, d in zip(s, dev) if d <= limit]
     n = len(sk)
     mean = sum(sk) / n

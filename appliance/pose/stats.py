@@ -13,3 +13,10 @@ def median(a: np.ndarray) -> float:
         return float(np.partition(a, half)[half])
     part = np.partition(a, (half - 1, half))
     return 0.5 * float(part[half - 1] + part[half])
+
+
+def median_of_floats(values: list[float]) -> float:
+    """The median of a non-empty list of a few dozen floats (sorting a list beats any numpy call)."""
+    v = sorted(values)
+    half = len(v) // 2
+    return v[half] if len(v) % 2 else 0.5 * (v[half - 1] + v[half])

@@ -16,3 +16,11 @@ def test_median_equals_numpys(a):
     before = a.copy()
     assert median(a) == np.median(a)
     np.testing.assert_array_equal(a, before)  # the input is not reordered
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6), min_size=1, max_size=60))
+def test_median_of_floats_equals_numpys(values):
+    from appliance.pose.stats import median_of_floats
+
+    assert median_of_floats(values) == np.median(np.array(values))
