@@ -83,12 +83,18 @@ def refine_edges(
 
     def image_of(y: float, z: float) -> tuple[float, float]:  # face (y, z) -> pixel, as apply_h
         w = h20 * y + h21 * z + h22
+        if w == 0.0:  # on the face plane's horizon (degenerate landmarks)
+            return math.nan, math.nan
         return (h00 * y + h01 * z + h02) / w, (h10 * y + h11 * z + h12) / w
 
     side_rows: list[list[int]] = []
     side_u: list[list[float]] = []
     for y in (hw, -hw):  # left, right
         (ua0, va0), (ua1, va1) = image_of(y, z_hi), image_of(y, z_lo)
+        if not all(math.isfinite(c) for c in (ua0, va0, ua1, va1)):  # no row to search on this side
+            side_rows.append([])
+            side_u.append([])
+            continue
         v_min, v_max = max(math.ceil(min(va0, va1)), 0), min(math.floor(max(va0, va1)), img_h - 1)
         rows_i = list(range(v_min, v_max + 1))
         if len(rows_i) > p.max_rows:  # evenly spread, as np.linspace(0, n - 1, max_rows).round() picks them

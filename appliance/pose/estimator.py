@@ -234,7 +234,8 @@ def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: floa
     along, height = [], []
     for u, v in pts.tolist():
         a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
-        z = num / (m[0] * a + m[1] * b + m[2])
+        den = m[0] * a + m[1] * b + m[2]
+        z = num / den if den != 0.0 else math.inf  # a ray parallel to the face: as view.plane_depth
         px = cx_ + (R[0][0] * a + R[0][1] * b + R[0][2]) * z
         py = cy_ + (R[1][0] * a + R[1][1] * b + R[1][2]) * z
         along.append(-ny * px + nx * py)  # . tangent(normal)

@@ -219,10 +219,10 @@ def read_provenance(root: Path) -> dict:
     except FileNotFoundError:
         return {}
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        log.warning("%s: cannot read the generator provenance (%s); it is rewritten", path, exc)
+        log.warning("%s: cannot read the generator provenance (%s); ignored, the next synth rewrites it", path, exc)
         return {}
     if not isinstance(data, dict) or not isinstance(data.get("splits", {}), dict):
-        log.warning("%s: not a generator provenance file; it is rewritten", path)
+        log.warning("%s: not a generator provenance file; ignored, the next synth rewrites it", path)
         return {}
     return data
 
