@@ -220,15 +220,18 @@ def run(args: argparse.Namespace) -> int:
 
 def _score_pose(fs: scoring.FrameScore, pose, true, ct) -> None:
     fs.error = pose.minus(true)
+    fs.within = _elements_within(pose, true, ct)
+
+
+def _elements_within(pose, true, ct) -> tuple[bool, bool, bool]:
+    """Depth, offset and yaw of ``pose`` within the carrier type's tolerance of the true pose."""
     tol = ct.tolerance
-    fs.within = pose_error_within_tolerance(fs.error, true.depth_mm, tol.depth_pct or 1.0,
-                                            tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
+    return pose_error_within_tolerance(pose.minus(true), true.depth_mm, tol.depth_pct or 1.0,
+                                       tol.offset_pct or 1.0, tol.yaw_deg or 1.0)
 
 
 def _within(pose, true, ct) -> bool:
-    tol = ct.tolerance
-    return all(pose_error_within_tolerance(pose.minus(true), true.depth_mm, tol.depth_pct or 1.0,
-                                           tol.offset_pct or 1.0, tol.yaw_deg or 1.0))
+    return all(_elements_within(pose, true, ct))
 
 
 def _parse_sweep(text: str, base: ValiditySettings) -> tuple[str, dict[str, ValiditySettings]]:
