@@ -252,7 +252,7 @@ class Handshake:
             a.continuous = continuous
             if continuous:  # updates resume under the same id
                 self._plc_hb_changed_s = now
-                self._next_iteration(now, out)
+            self._next_iteration(now, out)
         self._request_bit = True
         return self._emit(out)
 
@@ -425,9 +425,11 @@ class Handshake:
         self._launch(a, now, out)
 
     def _next_iteration(self, now: float, out: Actions) -> None:
+        """Start the next detection of a continuous request, or the one detection of a request never
+        answered whose detection was dropped (a continuous request losing the link, then turned single-shot)."""
         a = self._active
-        if (a is not None and a.continuous and not a.stopped and a.job is None and a.held is None
-                and self._link_up and self._health is None):
+        if (a is not None and (a.continuous or not self._done) and not a.stopped and a.job is None
+                and a.held is None and self._link_up and self._health is None):
             self._launch(a, now, out)
 
     def _launch(self, a: _Active, now: float, out: Actions) -> None:

@@ -271,6 +271,18 @@ def test_random_plc_behaviour_keeps_every_rule(script):
     assert m.last.result_code in (ResultCode.TIMEOUT, ResultCode.OK)
 
 
+def test_continuous_request_turned_single_shot_while_the_link_was_down_is_still_served():
+    # Found by the property test above: a continuous request's detection is dropped when the link goes,
+    # the PLC clears CONTINUOUS meanwhile, and when the link returns the request, never answered,
+    # must be served as a single shot (it used to wait for nothing).
+    m = Model()
+    for ev in [("new", "next", True, "good", 1), ("link", False), ("toggle_cont",), ("link", True)]:
+        m.step(ev)
+    assert m.hs.job is not None and m.hs.job.request.request_id == m.epoch.request_id
+    m.step(("result", "ok"))
+    assert m.epoch.answers == 1 and m.last.result_code == ResultCode.OK
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(st.floats(0.0, 0.3), st.booleans()), min_size=1, max_size=40))
 def test_continuous_every_result_counts_and_watchdog_only_when_heartbeat_stops(steps):
