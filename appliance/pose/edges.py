@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from appliance.domain import RGBDFrame
-from appliance.pose.face import FaceModel, ViewGeometry
+from appliance.pose.face import FaceModel, ViewGeometry, apply_h_point
 from appliance.pose.stats import median_of_floats
 
 
@@ -79,18 +79,11 @@ def refine_edges(
     hw = fm.width_mm / 2.0
     # The two edges' predicted rows and columns in plain floats: a handful of values each, for which
     # numpy calls (several microseconds each on a cold cache) cost more than the arithmetic.
-    (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H_img_from_face.tolist()
-
-    def image_of(y: float, z: float) -> tuple[float, float]:  # face (y, z) -> pixel, as apply_h
-        w = h20 * y + h21 * z + h22
-        if w == 0.0:  # on the face plane's horizon (degenerate landmarks)
-            return math.nan, math.nan
-        return (h00 * y + h01 * z + h02) / w, (h10 * y + h11 * z + h12) / w
-
+    H = H_img_from_face.tolist()
     side_rows: list[list[int]] = []
     side_u: list[list[float]] = []
     for y in (hw, -hw):  # left, right
-        (ua0, va0), (ua1, va1) = image_of(y, z_hi), image_of(y, z_lo)
+        (ua0, va0), (ua1, va1) = apply_h_point(H, y, z_hi), apply_h_point(H, y, z_lo)
         if not all(math.isfinite(c) for c in (ua0, va0, ua1, va1)):  # no row to search on this side
             side_rows.append([])
             side_u.append([])

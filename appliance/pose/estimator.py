@@ -223,24 +223,10 @@ def _noise_clusters(u: np.ndarray, v: np.ndarray, block_px: float) -> np.ndarray
 
 
 def _on_plane(view: ViewGeometry, pts: np.ndarray, normal: np.ndarray, rho: float) -> tuple[list[float], list[float]]:
-    """Along-face coordinate and height of the landmark rays' intersections with the face plane
-    (``view.plane_depth`` and ``view.points`` for four points, in plain floats: cheaper than numpy calls)."""
-    k = view.intrinsics
-    R = view.vehicle_from_camera.R.tolist()
-    cx_, cy_, cz_ = view.centre.tolist()
+    """Along-face coordinate and height of the landmark rays' intersections with the face plane."""
+    P = view.points_on_plane(pts.tolist(), normal, rho)
     nx, ny = float(normal[0]), float(normal[1])
-    m = [R[0][j] * nx + R[1][j] * ny for j in range(3)]  # the plane normal in camera coordinates
-    num = rho - (nx * cx_ + ny * cy_)
-    along, height = [], []
-    for u, v in pts.tolist():
-        a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
-        den = m[0] * a + m[1] * b + m[2]
-        z = num / den if den != 0.0 else math.inf  # a ray parallel to the face: as view.plane_depth
-        px = cx_ + (R[0][0] * a + R[0][1] * b + R[0][2]) * z
-        py = cy_ + (R[1][0] * a + R[1][1] * b + R[1][2]) * z
-        along.append(-ny * px + nx * py)  # . tangent(normal)
-        height.append(cz_ + (R[2][0] * a + R[2][1] * b + R[2][2]) * z)
-    return along, height
+    return [-ny * x + nx * y for x, y, _ in P], [z for _, _, z in P]  # along: . tangent(normal)
 
 
 def _regions_estimate(reg: np.ndarray, px: np.ndarray, py: np.ndarray, centre_s: float, normal: np.ndarray,

@@ -140,6 +140,16 @@ def apply_h(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np
     return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
 
 
+def apply_h_point(H: list[list[float]], x: float, y: float) -> tuple[float, float]:
+    """``apply_h`` of one point in plain floats (``H.tolist()``), for the few points where numpy calls
+    cost more than the arithmetic; (nan, nan) on the plane's horizon (w = 0)."""
+    (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = H
+    w = h20 * x + h21 * y + h22
+    if w == 0.0:
+        return math.nan, math.nan
+    return (h00 * x + h01 * y + h02) / w, (h10 * x + h11 * y + h12) / w
+
+
 def apply_h_grid(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``apply_h`` on the grid of every (x[j], y[i]), flattened row by row (y outer): each term is
     linear in x or in y, so three broadcast sums replace the per-point products."""
@@ -187,6 +197,26 @@ class ViewGeometry:
         """Vehicle coordinate ``i`` of the points at normalised image coordinates (a, b), depth ``z_cam``."""
         R = self.vehicle_from_camera.R
         return self.centre[i] + (R[i, 0] * a + R[i, 1] * b + R[i, 2]) * z_cam
+
+    def points_on_plane(self, pixels: list[list[float]], normal_xy: np.ndarray,
+                        rho: float) -> list[tuple[float, float, float]]:
+        """Vehicle-frame points where the rays of a few pixels meet the vertical plane n.p = rho:
+        ``points(u, v, plane_depth(u, v, ...))`` in plain floats (inf where a ray is parallel)."""
+        k = self.intrinsics
+        R = self.vehicle_from_camera.R.tolist()
+        c0, c1, c2 = self.centre.tolist()
+        nx, ny = float(normal_xy[0]), float(normal_xy[1])
+        m = [R[0][j] * nx + R[1][j] * ny for j in range(3)]  # the plane normal in camera coordinates
+        num = rho - (nx * c0 + ny * c1)
+        out = []
+        for u, v in pixels:
+            a, b = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+            den = m[0] * a + m[1] * b + m[2]
+            z = num / den if den != 0.0 else math.inf
+            out.append((c0 + (R[0][0] * a + R[0][1] * b + R[0][2]) * z,
+                        c1 + (R[1][0] * a + R[1][1] * b + R[1][2]) * z,
+                        c2 + (R[2][0] * a + R[2][1] * b + R[2][2]) * z))
+        return out
 
     def plane_depth(self, u: np.ndarray, v: np.ndarray, normal_xy: np.ndarray, rho: float) -> np.ndarray:
         """Camera depth at which each pixel's ray meets the vertical plane n.p = rho (inf when parallel)."""

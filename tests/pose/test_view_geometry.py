@@ -61,3 +61,20 @@ def test_face_points_off_the_map_are_neither_solid_nor_in_a_region():
     assert (fm.region_at(cells, 0.0) == -1).all()
     # and a point well inside a solid block is solid
     assert fm.solid(np.array([hw - 50.0]), np.array([h / 2.0]), 0.0).all()
+
+
+def test_plain_float_versions_equal_the_array_ones():
+    from appliance.pose.face import apply_h, apply_h_point, homography
+
+    u, v = np.array([10.0, 424.7, 800.3]), np.array([30.0, 239.5, 470.9])
+    normal, rho = np.array([np.cos(0.1), np.sin(0.1)]), 2400.0
+    P = VIEW.points(u, v, VIEW.plane_depth(u, v, normal, rho))
+    np.testing.assert_allclose(np.array(VIEW.points_on_plane(np.column_stack([u, v]).tolist(), normal, rho)), P,
+                               rtol=1e-12, atol=1e-9)
+    H = homography(np.array([[600.0, 144.0], [-600.0, 144.0], [-600.0, 0.0], [600.0, 0.0]]),
+                   np.array([[210.3, 300.2], [640.8, 290.9], [650.1, 340.7], [205.5, 352.4]]))
+    x, y = np.array([600.0, -300.0, 0.0]), np.array([120.0, 20.0, 72.0])
+    ex, ey = apply_h(H, x, y)
+    got = np.array([apply_h_point(H.tolist(), a, b) for a, b in zip(x.tolist(), y.tolist())])
+    np.testing.assert_allclose(got[:, 0], ex, rtol=1e-12)
+    np.testing.assert_allclose(got[:, 1], ey, rtol=1e-12)
