@@ -141,7 +141,9 @@ class ValiditySettings(_Settings):
     require_both_edges: bool = Field(
         False, description="Both side edges of the face must be found on depth/colour. Off (default): when one edge "
                            "cannot be seen (outside the image, or behind something nearer) the other edge plus the "
-                           "catalogue width gives the offset; an edge in view that is not found always fails.")
+                           "catalogue width gives the offset; an edge in view that is not found always fails, and "
+                           "where the hidden edge is still found in a few rows, the width they give must match the "
+                           "catalogue.")
     max_occluded_share: float = Field(
         0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     min_edge_row_share: float = Field(

@@ -154,6 +154,17 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     h_tol = max(v.face_height_tolerance_mm, fm.height_mm * v.face_height_tolerance_pct / 100.0)
     if len(edges) == 2 and not (abs(est.width_mm - fm.width_mm) <= w_tol):
         fail("face_width", f"face width {est.width_mm:.0f} mm, catalogue {fm.width_mm:.0f} ± {w_tol:.0f} mm")
+    elif len(edges) == 1:
+        # The other edge, though not confirmed, may still have been found in a few rows: where it
+        # contradicts the catalogue width that is evidence of another carrier type (a mesh box's
+        # 835 mm base under a Euro pallet request), which the one-edge pose cannot see by itself.
+        partial = next((e for e in (est.left, est.right) if e is not None and e not in edges and e.rows >= 3), None)
+        if partial is not None:
+            width = est.left.s_mm - est.right.s_mm
+            if not (abs(width - fm.width_mm) <= w_tol):
+                side = "left" if partial is est.left else "right"
+                fail("face_width", f"face width {width:.0f} mm to the {side} edge seen in {partial.rows} of "
+                                   f"{partial.rows_searched} rows, catalogue {fm.width_mm:.0f} ± {w_tol:.0f} mm")
     if not (abs(est.height_mm - fm.height_mm) <= h_tol):
         fail("face_height", f"face height {est.height_mm:.0f} mm, catalogue {fm.height_mm:.0f} ± {h_tol:.0f} mm")
     if not (abs(est.bottom_z_mm) <= h_tol):

@@ -198,3 +198,26 @@ def test_a_pnp_cross_check_that_finds_no_pose_refuses(catalogue, euro_frame, mon
     tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
     assert not tr.result.valid
     assert "pnp_agreement" in tr.result.failed_checks and "PnP found no pose" in tr.result.detail
+
+
+@pytest.mark.parametrize("extra_width_mm, valid", [(0.0, True), (35.0, False)])
+def test_a_partly_seen_edge_that_contradicts_the_width_refuses_a_one_edge_pose(catalogue, euro_frame,
+                                                                               extra_width_mm, valid):
+    # One-edge mode (the left edge mostly behind something nearer) does not measure the width; where
+    # the left edge was still found in a few rows, they must agree with the catalogue. 35 mm more is a
+    # mesh box's 835 mm base under a Euro pallet request (found in a seed-9101 synthetic frame).
+    from dataclasses import replace
+
+    from appliance.pose.validity import Envelope, judge
+
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
+    est = tr.estimate
+    assert tr.result.valid and est.left.rows_searched >= 8
+    n = est.left.rows_searched
+    partial = replace(est.left, s_mm=est.left.s_mm + extra_width_mm, rows=3, hidden_rows=n - 3)
+    one_edge = replace(est, left=partial)
+    lm = Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), np.ones(4))
+    verdict = judge(one_edge, lm, euro_frame.request.expected, Pipeline(catalogue, None).validity, Envelope())
+    assert (verdict.code is ResultCode.OK) is valid, verdict.detail
+    if not valid:
+        assert verdict.failed == ("face_width",) and "left edge seen in 3 of" in verdict.detail
