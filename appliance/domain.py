@@ -76,11 +76,14 @@ class DetectionRequest:
 class Landmarks:
     """The four face corners in image pixels, order TL, TR, BR, BL (see the spec).
 
-    ``points`` has shape (4, 2) as (u, v); ``confidence`` has shape (4,), 0..1.
+    ``points`` has shape (4, 2) as (u, v); ``confidence`` has shape (4,), 0..1, as the detector
+    gave it. ``placed`` marks corners the detector was unsure of that pose estimation placed from
+    the carrier's known rectangle (appliance.pose.completion); empty when none was.
     """
 
     points: np.ndarray
     confidence: np.ndarray
+    placed: tuple[bool, ...] = ()
 
     def __post_init__(self) -> None:
         if self.points.shape != (4, 2) or self.confidence.shape != (4,):
@@ -88,6 +91,8 @@ class Landmarks:
                 f"Landmarks need points (4, 2) and confidence (4,), got "
                 f"{self.points.shape} and {self.confidence.shape}"
             )
+        if self.placed and len(self.placed) != 4:
+            raise ValueError(f"Landmarks.placed needs one flag per corner, got {len(self.placed)}")
 
 
 @dataclass(slots=True)

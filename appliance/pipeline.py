@@ -27,6 +27,7 @@ from appliance.catalogue import Catalogue
 from appliance.detector import LandmarkDetector
 from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
 from appliance.geometry import RigidTransform
+from appliance.pose.completion import complete_landmarks
 from appliance.pose.estimator import PoseEstimate, PoseEstimator
 from appliance.pose.paper import PaperPositioner
 from appliance.pose.settings import PoseSettings, ValiditySettings
@@ -44,6 +45,7 @@ class Trace:
     result: DetectionResult
     estimate: PoseEstimate | None = None
     raw_pose: Pose | None = None   # the pose computed, valid or not
+    detected: Landmarks | None = None  # the detector's landmarks, as validity judged them
 
 
 class Pipeline:
@@ -136,10 +138,17 @@ class Pipeline:
             return Trace(done(ResultCode.INTERNAL_ERROR, f"pose estimation failed: {type(exc).__name__}: {exc}",
                               landmarks=landmarks))
         valid = verdict.code is ResultCode.OK
+        reported = landmarks
+        ps = self.pose_settings
+        if ps.place_unsure_below > 0 and est.pose is not None:
+            # hidden corners where the pose and the known rectangle put them (what the image shows)
+            placed = complete_landmarks(landmarks, est.pose, carrier, frame.intrinsics, T,
+                                        ps.place_unsure_below, ps.place_max_residual_px)
+            reported = landmarks if placed is None else placed.landmarks
         result = done(verdict.code, verdict.detail, pose=est.pose if valid else None,
-                      confidence=verdict.confidence, landmarks=landmarks,
+                      confidence=verdict.confidence, landmarks=reported,
                       uncertainty=est.sigma, failed_checks=verdict.failed)
-        return Trace(result, est, est.pose)
+        return Trace(result, est, est.pose, landmarks)
 
     def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,
                stage: dict[str, float], done) -> Trace:

@@ -256,9 +256,9 @@ def _rejudged(fs: scoring.FrameScore, trace, r, request: DetectionRequest, setti
               envelope, true, ct) -> scoring.FrameScore:
     """The frame's score had validity used ``settings``: the same estimate, judged again."""
     out = dataclasses.replace(fs, valid=False, error=None, within=None, sigma=None, refused_within=None)
-    if trace.estimate is None or r.landmarks is None:  # answered before pose estimation (bad request, detector)
+    if trace.estimate is None or trace.detected is None:  # answered before pose estimation (bad request, detector)
         return out
-    verdict = judge(trace.estimate, r.landmarks, request.expected, settings, envelope)
+    verdict = judge(trace.estimate, trace.detected, request.expected, settings, envelope)
     out.code, out.failed_checks = verdict.code.name, verdict.failed
     out.valid = verdict.code.name == "OK"
     if out.valid and true is not None:

@@ -5,6 +5,10 @@ Error in image pixels and in centimetres on the true face plane (mean, median, p
 carrier type, per depth bucket and per perturbation class of the request; the timing is that
 of ``detect()``, preprocessing and every pass included, at batch 1. ``--card`` writes the
 model card from these figures and the models' sidecars.
+
+The shipped model's figures are also given as the perception path reports its landmarks:
+corners the detector was unsure of placed from the pose and the catalogue's face rectangle
+(appliance.pose.completion, ``pose.place_*`` settings), timed separately from ``detect()``.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ from appliance.domain import Pose
 from appliance.errors import ApplianceError
 from appliance.landmarks import metrics as M
 from appliance.landmarks.model_card import threads_label, write_card
+from appliance.pose.completion import complete_landmarks
+from appliance.pose.estimator import PoseEstimator
+from appliance.pose.settings import PoseSettings
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "true pose by LO..HI times the envelope on one axis (the others inside), e.g. 1.0:1.6: "
                    "robustness to carriers placed beyond the envelope")
     p.add_argument("--about", default="", help="a line for the model card on where the dataset came from")
+    p.add_argument("--place-unsure-below", type=float, default=PoseSettings().place_unsure_below,
+                   help="also score the model's landmarks with corners of confidence below this placed from the pose "
+                        "and the face rectangle, as the service reports them (default: the pose setting; 0: off)")
 
 
 def _detector(path: Path, args: argparse.Namespace):
@@ -78,6 +88,7 @@ def evaluate(args: argparse.Namespace) -> dict:
     times = {name: [] for name in dets}
     passes = {name: [] for name in dets}
     misplace = _parse_misplace(args.misplace) if args.misplace else None
+    placing = PlacedCorners(catalogue, args.place_unsure_below) if args.place_unsure_below > 0 else None
     rng = np.random.default_rng(4)
     frames, skipped = 0, 0
     bench_samples = []
@@ -107,6 +118,11 @@ def evaluate(args: argparse.Namespace) -> dict:
             passes[name].append(det.last_passes)
             px, mm = M.landmark_errors(lm.points, s.frame.intrinsics, tgt.model_to_camera, tgt.carrier_type.landmarks_model())
             tables[name].add(groups, px, mm)
+            if placing is not None and name == "model":
+                lm = placing.complete(s, carrier, lm)
+                px, mm = M.landmark_errors(lm.points, s.frame.intrinsics, tgt.model_to_camera,
+                                           tgt.carrier_type.landmarks_model())
+                placing.table.add(groups, px, mm)
         if len(bench_samples) < args.bench:
             bench_samples.append((s, carrier))
         frames += 1
@@ -124,6 +140,16 @@ def evaluate(args: argparse.Namespace) -> dict:
             "detect_ms_in_eval": M.summary(np.array(times[name])),
             "mean_passes": float(np.mean(passes[name])),
         }
+    if placing is not None:
+        tab = placing.table
+        result["models"]["model"]["placed"] = {
+            "place_unsure_below": args.place_unsure_below, "max_residual_px": placing.settings.place_max_residual_px,
+            "groups": {g: tab.stats(g) for g in tab.groups()},
+            "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
+            "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
+            "frames_placed": placing.frames_placed, "corners_placed": placing.corners_placed,
+            "frames_unsure": placing.frames_unsure, "pose_ms": M.summary(np.array(placing.ms)),
+        }
     if bench_samples:
         # one session alive at a time: idle worker threads of another session must not share the cores
         for det in dets.values():
@@ -138,6 +164,34 @@ def evaluate(args: argparse.Namespace) -> dict:
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
     result["command"] = "carrier-appliance " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
+
+
+class PlacedCorners:
+    """The model's landmarks as the service reports them: unsure corners placed by the pose."""
+
+    def __init__(self, catalogue, unsure_below: float) -> None:
+        self.settings = PoseSettings(place_unsure_below=unsure_below)
+        self.estimator = PoseEstimator(self.settings)
+        self.estimator.prepare(catalogue)
+        self.table = M.ErrorTable()
+        self.frames_unsure = self.frames_placed = self.corners_placed = 0
+        self.ms: list[float] = []
+
+    def complete(self, sample, carrier, lm):
+        s = self.settings
+        if not np.any(np.asarray(lm.confidence) < s.place_unsure_below):
+            return lm
+        self.frames_unsure += 1
+        t = time.perf_counter()
+        est = self.estimator.estimate(sample.frame, lm, carrier, sample.vehicle_from_camera)
+        placed = complete_landmarks(lm, est.pose, carrier, sample.frame.intrinsics, sample.vehicle_from_camera,
+                                    s.place_unsure_below, s.place_max_residual_px)
+        self.ms.append((time.perf_counter() - t) * 1000.0)
+        if placed is None:
+            return lm
+        self.frames_placed += 1
+        self.corners_placed += sum(placed.landmarks.placed)
+        return placed.landmarks
 
 
 def _parse_misplace(text: str) -> tuple[float, float]:
@@ -189,10 +243,14 @@ def _fmt(st: dict) -> str:
 def print_report(result: dict, out=None) -> None:
     out = out if out is not None else sys.stdout
     names = list(result["models"])
+    columns = [(n, result["models"][n]["groups"]) for n in names]
+    placed = result["models"][names[0]].get("placed")
+    if placed:
+        columns.insert(1, (f"{names[0]}, unsure placed", placed["groups"]))
     w = out.write
     w(f"landmark error on {result['dataset']} split {result['split']}: {result['frames']} frames "
       f"({result['skipped_no_target']} without a target skipped)\n")
-    header = "".join(f" | {n[:22]:<22} px mean/med/p95 | cm mean/med/p95  " for n in names)
+    header = "".join(f" | {n[:22]:<22} px mean/med/p95 | cm mean/med/p95  " for n, _ in columns)
     w(f"{'group':<44}{'n':>6}{header}\n")
     first = result["models"][names[0]]["groups"]
     order = ["all"] + sorted(g for g in first if g.startswith("type ")) + sorted(g for g in first if g.startswith("depth ")) \
@@ -200,8 +258,8 @@ def print_report(result: dict, out=None) -> None:
         + [g for g in first if g == ENVELOPE_GROUP] + M.visibility_order(first)
     for g in order:
         row = f"{g:<44}{first[g]['px']['n']:>6}"
-        for n in names:
-            st = result["models"][n]["groups"][g]
+        for _, groups in columns:
+            st = groups[g]
             row += f" | {'':<22} {_fmt(st['px'])} | {_fmt(st['cm'])} "
         w(row + "\n")
     w("\n")
@@ -225,7 +283,25 @@ def print_report(result: dict, out=None) -> None:
         w(f"  detect() incl. preprocessing, batch 1, {threads_label(result['machine']['threads'])} ({src}): mean "
           f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "
           f"{'met' if ok_ms else 'NOT met'}); {m['mean_passes']:.2f} passes per frame\n")
+        if m.get("placed"):
+            _print_placed(w, m["placed"])
     w(f"machine: {result['machine']['cpu']}\n")
+
+
+def _print_placed(w, p: dict) -> None:
+    a = p["groups"]["all"]
+    ok_acc = a["cm"]["mean"] <= TARGET_MEAN_CM and a["px"]["mean"] <= TARGET_MEAN_PX
+    w(f"  as the service reports them, corners of confidence < {p['place_unsure_below']:g} placed from the pose and "
+      f"the face rectangle ({p['corners_placed']} corners in {p['frames_placed']} of {p['frames_unsure']} frames "
+      f"with such a corner; the others failed the {p['max_residual_px']:g} px check and keep the network's):\n")
+    w(f"    mean error {a['cm']['mean']:.3f} cm, {a['px']['mean']:.3f} px (target: {'met' if ok_acc else 'NOT met'}); "
+      f"within 2 cm, whole envelope {100 * p['within_2cm_envelope']:.2f} % "
+      f"(target: {'met' if p['within_2cm_envelope'] >= TARGET_WITHIN_SHARE else 'NOT met'}), "
+      f"all frames {100 * p['within_2cm_all']:.2f} %\n")
+    t = p["pose_ms"]
+    if t["n"]:
+        w(f"    pose estimate and placement on those frames: mean {t['mean']:.2f} ms, p95 {t['p95']:.2f} "
+          f"(the service estimates the pose anyway)\n")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -165,12 +165,15 @@ def annotate(job: ImageJob) -> np.ndarray:
     if carrier is not None and measured is not None and measured.is_finite():
         _outline(image, measured, carrier, camera_from_vehicle, frame, _GREEN if result.valid else _RED, 2)
     if result.landmarks is not None:
-        for (u, v), conf in zip(result.landmarks.points, result.landmarks.confidence):
+        lm = result.landmarks
+        placed = lm.placed or (False,) * 4
+        for (u, v), conf, by_pose in zip(lm.points, lm.confidence, placed):
             if math.isfinite(u) and math.isfinite(v):
                 colour = _GREEN if conf >= 0.5 else _RED
-                cv2.circle(image, (int(round(u)), int(round(v))), 4, colour, -1, cv2.LINE_AA)
-                cv2.putText(image, f"{conf:.2f}", (int(u) + 5, int(v) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                            colour, 1, cv2.LINE_AA)
+                # a hollow dot: a corner the detector was unsure of, placed from the pose and the rectangle
+                cv2.circle(image, (int(round(u)), int(round(v))), 4, colour, 1 if by_pose else -1, cv2.LINE_AA)
+                cv2.putText(image, f"{conf:.2f}{' placed' if by_pose else ''}", (int(u) + 5, int(v) - 5),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
     lines = [
         f"request {request.request_id}  type {carrier.name if carrier else request.carrier_type}"
         f"{'  continuous' if request.continuous else ''}",

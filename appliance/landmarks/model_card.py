@@ -62,6 +62,19 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
               f"- detect() incl. preprocessing at batch 1: mean {bench['mean']:.2f} ms, median {bench['median']:.2f} ms, "
               f"p95 {bench['p95']:.2f} ms ({threads_label(result['machine']['threads'])}, {result['machine']['cpu']}); "
               f"{m['mean_passes']:.2f} passes per frame", ""]
+    placed = m.get("placed")
+    if placed:
+        pa = placed["groups"]["all"]
+        lines += [f"As the service reports them: corners of confidence below {placed['place_unsure_below']:g} placed "
+                  "from the measured pose and the catalogue's face rectangle (appliance/pose/completion.py), where "
+                  f"that pose projects onto the sure corners within {placed['max_residual_px']:g} px: "
+                  f"{placed['corners_placed']} corners in {placed['frames_placed']} of the {placed['frames_unsure']} "
+                  "frames with an unsure corner. Validity judges the network's own corners.", "",
+                  "| group | landmarks | px mean | px median | px p95 | cm mean | cm median | cm p95 |",
+                  "|---|---|---|---|---|---|---|---|"]
+        lines += [_row(g, placed["groups"][g]) for g in order if g in placed["groups"]]
+        lines += ["", f"- mean error {pa['cm']['mean']:.3f} cm / {pa['px']['mean']:.3f} px; landmarks within 2 cm over "
+                  f"the whole envelope: {100 * placed['within_2cm_envelope']:.2f} %", ""]
     return lines
 
 

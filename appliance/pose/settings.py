@@ -85,6 +85,14 @@ class PoseSettings(_Settings):
                     "errors fall within 2 sigma on the synthetic D455 data (eval prints this check).")
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
+    place_unsure_below: float = Field(
+        0.5, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
+                                     "from the pose and the catalogue's face rectangle in the reported landmarks "
+                                     "(diagnostic image, eval-landmarks); 0: never. Validity still judges the "
+                                     "detector's own corners.")
+    place_max_residual_px: float = Field(
+        4.0, gt=0, le=100, description="Placing unsure corners needs the pose to project onto the sure corners "
+                                       "within this many pixels; otherwise the detector's corners stay.")
 
     @model_validator(mode="after")
     def _depth_range(self) -> PoseSettings:

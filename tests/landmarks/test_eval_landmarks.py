@@ -50,6 +50,12 @@ def test_eval_landmarks_prints_both_models_and_writes_the_card(tiny_model, tiny_
     st = doc["models"]["model"]["groups"]["all"]
     assert st["px"]["n"] == 16 and np.isfinite(st["cm"]["mean"])
     assert doc["models"]["model"]["bench_ms"]["n"] == 40
+    # the same landmarks as the service reports them: unsure corners placed where the pose fits
+    placed = doc["models"]["model"]["placed"]
+    assert placed["groups"]["all"]["px"]["n"] == 16 and "unsure placed" in out
+    assert placed["frames_placed"] <= placed["frames_unsure"] <= 4
+    assert placed["corners_placed"] <= 2 * placed["frames_placed"]
+    assert "study regression" in doc["models"] and "placed" not in doc["models"]["study regression"]
     text = card.read_text()
     assert tiny_model[0]["sha256"] in text and "| all | 16 |" in text
 
