@@ -129,6 +129,7 @@ class Pipeline:
                 return self._paper(frame, carrier, landmarks, T, stage, done)
             t = time.perf_counter()
             est = self.estimator.estimate(frame, landmarks, carrier, T)
+            reported = self._place_unsure(landmarks, est, carrier, frame, T)
             stage["pose"] = (time.perf_counter() - t) * 1000.0
             t = time.perf_counter()
             verdict = judge(est, landmarks, request.expected, self.validity, self.envelope)
@@ -138,17 +139,20 @@ class Pipeline:
             return Trace(done(ResultCode.INTERNAL_ERROR, f"pose estimation failed: {type(exc).__name__}: {exc}",
                               landmarks=landmarks))
         valid = verdict.code is ResultCode.OK
-        reported = landmarks
-        ps = self.pose_settings
-        if ps.place_unsure_below > 0 and est.pose is not None:
-            # hidden corners where the pose and the known rectangle put them (what the image shows)
-            placed = complete_landmarks(landmarks, est.pose, carrier, frame.intrinsics, T,
-                                        ps.place_unsure_below, ps.place_max_residual_px)
-            reported = landmarks if placed is None else placed.landmarks
         result = done(verdict.code, verdict.detail, pose=est.pose if valid else None,
                       confidence=verdict.confidence, landmarks=reported,
                       uncertainty=est.sigma, failed_checks=verdict.failed)
         return Trace(result, est, est.pose, landmarks)
+
+    def _place_unsure(self, landmarks: Landmarks, est: PoseEstimate, carrier, frame: RGBDFrame,
+                      T: RigidTransform) -> Landmarks:
+        """The landmarks to report: hidden corners where the pose and the known rectangle put them."""
+        ps = self.pose_settings
+        if ps.place_unsure_below <= 0 or est.pose is None:
+            return landmarks
+        placed = complete_landmarks(landmarks, est.pose, carrier, frame.intrinsics, T,
+                                    ps.place_unsure_below, ps.place_max_residual_px)
+        return landmarks if placed is None else placed.landmarks
 
     def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,
                stage: dict[str, float], done) -> Trace:
