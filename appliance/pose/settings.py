@@ -86,10 +86,11 @@ class PoseSettings(_Settings):
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
     place_unsure_below: float = Field(
-        0.5, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
+        0.6, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
                                      "from the pose and the catalogue's face rectangle in the reported landmarks "
                                      "(diagnostic image, eval-landmarks); 0: never. Validity still judges the "
-                                     "detector's own corners.")
+                                     "detector's own corners. 0.6 was best of 0.5-0.7 on a tuning split (seed "
+                                     "9101); above it too many frames have fewer than two sure corners.")
     place_max_residual_px: float = Field(
         4.0, gt=0, le=100, description="Placing unsure corners needs the pose to project onto the sure corners "
                                        "within this many pixels; otherwise the detector's corners stay.")
