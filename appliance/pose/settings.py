@@ -153,6 +153,11 @@ class ValiditySettings(_Settings):
                            "catalogue width gives the offset; an edge in view that is not found always fails, and "
                            "where the hidden edge is still found in a few rows, the width they give must match the "
                            "catalogue.")
+    max_width_offset_share: float = Field(
+        0.7, gt=0, le=10, description="With both side edges found, half the difference between their distance "
+                                      "and the catalogue width (how far the centre is off if one edge is wrong) "
+                                      "may be at most this share of the offset tolerance (a KLT at 0.84 m with "
+                                      "one edge 19 mm inside was valid 9 mm off in a seed-9005 frame).")
     max_occluded_share: float = Field(
         0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     min_edge_row_share: float = Field(

@@ -200,6 +200,14 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
                                  ("yaw", sigma.yaw_deg, tol[2], "deg", u_plane)):
         if not (k * sd <= t):
             fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}")
+    if len(edges) == 2:
+        # Two edges whose distance differs from the catalogue width: one of them is off, and the
+        # centre with it by half the difference, whatever the edges' own row scatter says.
+        half = abs(est.width_mm - fm.width_mm) / 2.0
+        limit = v.max_width_offset_share * tol[1]
+        if not (half <= limit):
+            fail("edge_agreement", f"the edges are {est.width_mm:.1f} mm apart, catalogue {fm.width_mm:.0f} mm: the "
+                                   f"centre may be {half:.1f} mm off > {limit:.1f} mm")
 
     # A second carrier beside it that answers the request as well.
     ours = math.hypot(pose.depth_mm - expected.depth_mm, pose.offset_mm - expected.offset_mm)

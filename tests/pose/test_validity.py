@@ -221,3 +221,23 @@ def test_a_partly_seen_edge_that_contradicts_the_width_refuses_a_one_edge_pose(c
     assert (verdict.code is ResultCode.OK) is valid, verdict.detail
     if not valid:
         assert verdict.failed == ("face_width",) and "left edge seen in 3 of" in verdict.detail
+
+
+def test_edges_that_disagree_with_the_width_refuse_for_the_centre_they_imply(catalogue, euro_frame):
+    # both edges found but 2 x 0.8 offset tolerances closer than the catalogue width: one is off, the
+    # centre by half of that, more than validity.max_width_offset_share (0.7) of the tolerance
+    from dataclasses import replace
+
+    from appliance.pose.validity import Envelope, judge
+
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
+    est = tr.estimate
+    tol_offset = est.pose.depth_mm * est.face.tolerance[1] / 100.0
+    lm = Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), np.ones(4))
+    settings = Pipeline(catalogue, None).validity
+    for share, valid in ((0.5, True), (0.8, False)):
+        narrower = replace(est, width_mm=800.0 - 2 * share * tol_offset)
+        verdict = judge(narrower, lm, euro_frame.request.expected, settings, Envelope())
+        assert (verdict.code is ResultCode.OK) is valid, (share, verdict.detail)
+        if not valid:
+            assert "edge_agreement" in verdict.failed and "centre may be" in verdict.detail
