@@ -85,6 +85,10 @@ class PoseSettings(_Settings):
                     "errors fall within 2 sigma on the synthetic D455 data (eval prints this check).")
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
+    pattern_check: bool = Field(
+        True, description="Sample the depth at the catalogue's reference regions placed by the pose, for "
+                          "validity's face_pattern check (a carrier of another type whose hidden side the "
+                          "one-edge pose cannot see).")
     place_unsure_below: float = Field(
         0.6, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
                                      "from the pose and the catalogue's face rectangle in the reported landmarks "
@@ -158,6 +162,15 @@ class ValiditySettings(_Settings):
                                       "and the catalogue width (how far the centre is off if one edge is wrong) "
                                       "may be at most this share of the offset tolerance (a KLT at 0.84 m with "
                                       "one edge 19 mm inside was valid 9 mm off in a seed-9005 frame).")
+    max_region_behind_share: float = Field(
+        0.6, gt=0, le=1, description="Largest share of a reference region's sample points (placed by the pose) "
+                                     "whose depth lies behind the face: a hole where the catalogue has a solid "
+                                     "part means another carrier type or a wrong pose (0..1; needs "
+                                     "pose.pattern_check). On the tuning splits a wrong type scored 0.8, "
+                                     "correct poses at most 0.71, and above 0.5 only 2 of 2387.")
+    min_region_points: int = Field(
+        5, ge=1, le=15, description="A reference region is judged only when at least this many of its 15 sample "
+                                    "points have depth and are not hidden by something nearer.")
     max_occluded_share: float = Field(
         0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     min_edge_row_share: float = Field(

@@ -170,6 +170,13 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     if not (abs(est.bottom_z_mm) <= h_tol):
         fail("on_floor", f"face bottom {est.bottom_z_mm:.0f} mm above the floor (± {h_tol:.0f} mm)")
 
+    # The catalogue's solid parts where the pose puts them.
+    for r in est.pattern:
+        if r.seen >= v.min_region_points and r.behind_share > v.max_region_behind_share:
+            fail("face_pattern", f"reference region {r.name}: depth behind the face at {r.behind} of {r.seen} "
+                                 f"points (> {v.max_region_behind_share:.0%}); another carrier type?")
+            break
+
     # Independent estimates must agree.
     k = v.disagreement_sigmas
     if est.pnp is not None:

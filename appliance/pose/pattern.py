@@ -1,0 +1,73 @@
+"""Does the catalogue's face pattern stand where the pose says? Depth at the reference regions.
+
+The plane fit and the edges look at the face the landmarks outline. When one edge is hidden,
+the pose puts the other side of the face where the catalogue width says, and the landmark
+quadrilateral (whose hidden corners are guesses) no longer tells whether the solid parts are
+really there: a narrower carrier of another type (a mesh box's base under a pallet request)
+fits a plane and one edge just as well. Each reference region (blocks, feet, walls: solid by
+the catalogue) is sampled at a small lattice of face points, placed by the pose, and the depth
+there is compared with where the face should be: in front is something hiding it, behind is
+a hole where the catalogue has wood or steel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from appliance.domain import Pose, RGBDFrame
+from appliance.geometry import RigidTransform, model_to_camera
+from appliance.pose.face import FaceModel
+
+# lattice per region: across (y) x up (z), inside the inner 80 % of the region
+_NY, _NZ, _INSET = 5, 3, 0.1
+
+
+@dataclass(frozen=True, slots=True)
+class RegionSupport:
+    name: str
+    seen: int      # lattice points with depth that are not hidden by something nearer
+    behind: int    # of those, depth farther than the face: no solid part there
+    hidden: int    # depth nearer than the face: something in front
+
+    @property
+    def behind_share(self) -> float:
+        return self.behind / self.seen if self.seen else 0.0
+
+
+def _lattice(fm: FaceModel) -> np.ndarray:
+    """(R, NY*NZ, 3) model points (x = 0, y, z) of every reference region's lattice."""
+    r = fm.regions
+    fy = _INSET + (1 - 2 * _INSET) * (np.arange(_NY) + 0.5) / _NY
+    fz = _INSET + (1 - 2 * _INSET) * (np.arange(_NZ) + 0.5) / _NZ
+    y = r[:, 0, None] + (r[:, 1] - r[:, 0])[:, None] * fy[None, :]          # (R, NY)
+    z = r[:, 2, None] + (r[:, 3] - r[:, 2])[:, None] * fz[None, :]          # (R, NZ)
+    yy = np.repeat(y[:, None, :], _NZ, axis=1).reshape(len(r), -1)
+    zz = np.repeat(z[:, :, None], _NY, axis=2).reshape(len(r), -1)
+    return np.stack([np.zeros_like(yy), yy, zz], axis=-1)
+
+
+def region_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
+                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
+    """Per reference region: how many of its lattice points the depth puts on, behind or in front
+    of the face at ``pose`` (``on_face_mm``: the plane fit's inlier distance)."""
+    pts = model_to_camera(pose, camera_from_vehicle).apply(_lattice(fm).reshape(-1, 3))
+    z_expected = pts[:, 2]
+    h, w = frame.depth.shape
+    with np.errstate(invalid="ignore", divide="ignore"):
+        uv = frame.intrinsics.project(pts)
+        u = np.rint(uv[:, 0])
+        v = np.rint(uv[:, 1])
+    inside = (z_expected > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.zeros_like(z_expected)
+    d[inside] = frame.depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] * frame.depth_scale_mm
+    has = inside & (d >= min_depth_mm) & (d <= max_depth_mm)
+    diff = d - z_expected
+    hidden = has & (diff < -on_face_mm)
+    behind = has & (diff > on_face_mm)
+    seen = has & ~hidden
+    n = _NY * _NZ
+    return [RegionSupport(name, int(seen[k * n:(k + 1) * n].sum()), int(behind[k * n:(k + 1) * n].sum()),
+                          int(hidden[k * n:(k + 1) * n].sum()))
+            for k, name in enumerate(fm.region_names)]

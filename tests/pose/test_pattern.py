@@ -1,0 +1,57 @@
+"""The catalogue's solid parts where the pose puts them: depth at the reference regions."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from generated_frames import generated
+
+from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode
+from appliance.geometry import pose_from_model_to_camera
+from appliance.pipeline import Pipeline
+from appliance.pose.face import face_model
+from appliance.pose.oracle import OracleLandmarkDetector
+from appliance.pose.pattern import RegionSupport, region_support
+from appliance.pose.validity import Envelope, judge
+
+
+@pytest.fixture(scope="module")
+def euro(catalogue):
+    s = generated(catalogue, "euro_pallet", 0)
+    true = pose_from_model_to_camera(s.carriers[s.request.target].model_to_camera, s.vehicle_from_camera.inverse())
+    return s, true
+
+
+def test_at_the_true_pose_the_blocks_are_on_the_face_and_beside_it_they_are_holes(catalogue, euro):
+    s, true = euro
+    fm = face_model(catalogue.get("euro_pallet"))
+    cam = s.vehicle_from_camera.inverse()
+    at_true = {r.name: r for r in region_support(s.frame, fm, true, cam, 15.0, 200.0, 10000.0)}
+    assert all(r.seen >= 10 and r.behind_share < 0.2 for r in at_true.values()), at_true
+    # 200 mm to one side: the outer and middle blocks land on the pockets (holes through the pallet)
+    shifted = Pose(true.depth_mm, true.offset_mm + 200.0, true.yaw_deg)
+    beside = {r.name: r for r in region_support(s.frame, fm, shifted, cam, 15.0, 200.0, 10000.0)}
+    assert beside["block_middle"].behind_share > 0.6, beside
+
+
+def test_a_region_with_depth_behind_the_face_refuses(catalogue, euro):
+    s, _ = euro
+    det = OracleLandmarkDetector()
+    det.set_truth(s.landmarks_px, 0)
+    ct = catalogue.get("euro_pallet")
+    tr = Pipeline(catalogue, det).process_traced(s.frame, DetectionRequest(ct.code, s.request.expected),
+                                                 s.vehicle_from_camera)
+    assert tr.result.valid and len(tr.estimate.pattern) == 5
+    lm = Landmarks(np.asarray(s.landmarks_px, dtype=float), np.ones(4))
+    settings = Pipeline(catalogue, det).validity
+    for behind, valid in ((2, True), (12, False)):
+        pattern = [RegionSupport("block_middle", 15, behind, 0)] + tr.estimate.pattern[1:]
+        verdict = judge(replace(tr.estimate, pattern=pattern), lm, s.request.expected, settings, Envelope())
+        assert (verdict.code is ResultCode.OK) is valid, verdict.detail
+        if not valid:
+            assert verdict.failed == ("face_pattern",) and "block_middle" in verdict.detail
+    # too few points seen (hidden or no depth): the region is not judged
+    few = [RegionSupport("block_middle", 4, 4, 11)] + tr.estimate.pattern[1:]
+    assert judge(replace(tr.estimate, pattern=few), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
