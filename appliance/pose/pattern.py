@@ -13,6 +13,7 @@ a hole where the catalogue has wood or steel.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -36,8 +37,9 @@ class RegionSupport:
         return self.behind / self.seen if self.seen else 0.0
 
 
+@lru_cache(maxsize=64)
 def _lattice(fm: FaceModel) -> np.ndarray:
-    """(R, NY*NZ, 3) model points (x = 0, y, z) of every reference region's lattice."""
+    """(R * NY * NZ, 3) model points (x = 0, y, z) of every reference region's lattice, region by region."""
     r = fm.regions
     fy = _INSET + (1 - 2 * _INSET) * (np.arange(_NY) + 0.5) / _NY
     fz = _INSET + (1 - 2 * _INSET) * (np.arange(_NZ) + 0.5) / _NZ
@@ -45,29 +47,28 @@ def _lattice(fm: FaceModel) -> np.ndarray:
     z = r[:, 2, None] + (r[:, 3] - r[:, 2])[:, None] * fz[None, :]          # (R, NZ)
     yy = np.repeat(y[:, None, :], _NZ, axis=1).reshape(len(r), -1)
     zz = np.repeat(z[:, :, None], _NY, axis=2).reshape(len(r), -1)
-    return np.stack([np.zeros_like(yy), yy, zz], axis=-1)
+    return np.stack([np.zeros_like(yy), yy, zz], axis=-1).reshape(-1, 3)
 
 
 def region_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
                    on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
     """Per reference region: how many of its lattice points the depth puts on, behind or in front
     of the face at ``pose`` (``on_face_mm``: the plane fit's inlier distance)."""
-    pts = model_to_camera(pose, camera_from_vehicle).apply(_lattice(fm).reshape(-1, 3))
-    z_expected = pts[:, 2]
+    m2c = model_to_camera(pose, camera_from_vehicle)
+    pts = _lattice(fm) @ m2c.R.T + m2c.t
+    z = pts[:, 2]
+    k = frame.intrinsics
     h, w = frame.depth.shape
-    with np.errstate(invalid="ignore", divide="ignore"):
-        uv = frame.intrinsics.project(pts)
-        u = np.rint(uv[:, 0])
-        v = np.rint(uv[:, 1])
-    inside = (z_expected > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    d = np.zeros_like(z_expected)
+    zs = np.maximum(z, 1.0)  # behind the camera: projected anywhere, dropped by z > 0 below
+    u = np.rint(k.fx * pts[:, 0] / zs + k.cx)
+    v = np.rint(k.fy * pts[:, 1] / zs + k.cy)
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.zeros_like(z)
     d[inside] = frame.depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] * frame.depth_scale_mm
     has = inside & (d >= min_depth_mm) & (d <= max_depth_mm)
-    diff = d - z_expected
-    hidden = has & (diff < -on_face_mm)
-    behind = has & (diff > on_face_mm)
-    seen = has & ~hidden
-    n = _NY * _NZ
-    return [RegionSupport(name, int(seen[k * n:(k + 1) * n].sum()), int(behind[k * n:(k + 1) * n].sum()),
-                          int(hidden[k * n:(k + 1) * n].sum()))
-            for k, name in enumerate(fm.region_names)]
+    diff = d - z
+    n_regions = len(fm.region_names)
+    hidden = (has & (diff < -on_face_mm)).reshape(n_regions, -1).sum(axis=1).tolist()
+    behind = (has & (diff > on_face_mm)).reshape(n_regions, -1).sum(axis=1).tolist()
+    seen = has.reshape(n_regions, -1).sum(axis=1).tolist()
+    return [RegionSupport(name, seen[i] - hidden[i], behind[i], hidden[i]) for i, name in enumerate(fm.region_names)]
