@@ -163,11 +163,11 @@ class ValiditySettings(_Settings):
                                       "may be at most this share of the offset tolerance (a KLT at 0.84 m with "
                                       "one edge 19 mm inside was valid 9 mm off in a seed-9005 frame).")
     max_region_behind_share: float = Field(
-        0.6, gt=0, le=1, description="Largest share of a reference region's sample points (placed by the pose) "
-                                     "whose depth lies behind the face: a hole where the catalogue has a solid "
-                                     "part means another carrier type or a wrong pose (0..1; needs "
-                                     "pose.pattern_check). On the tuning splits a wrong type scored 0.8, "
-                                     "correct poses at most 0.71, and above 0.5 only 2 of 2387.")
+        0.45, gt=0, le=1, description="Largest share of a reference region's sample points (placed by the pose) "
+                                      "whose depth lies behind the face: a hole where the catalogue has a solid "
+                                      "part means another carrier type or a wrong pose (0..1; needs "
+                                      "pose.pattern_check). On five tuning splits two wrong types scored 0.6 and "
+                                      "0.8; of 4140 correct valid poses 5 scored above 0.45 (at most 0.71).")
     min_region_points: int = Field(
         5, ge=1, le=15, description="A reference region is judged only when at least this many of its 15 sample "
                                     "points have depth and are not hidden by something nearer.")
