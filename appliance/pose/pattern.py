@@ -23,6 +23,8 @@ from appliance.pose.face import FaceModel
 
 # lattice per region: across (y) x up (z), inside the inner 80 % of the region
 _NY, _NZ, _INSET = 5, 3, 0.1
+# band above the top edge: across the middle 80 % of the width, this far above the top (mm)
+_NY_BAND, _NZ_BAND, _BAND_MM = 9, 2, (15.0, 40.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +37,10 @@ class RegionSupport:
     @property
     def behind_share(self) -> float:
         return self.behind / self.seen if self.seen else 0.0
+
+    @property
+    def on_face_share(self) -> float:
+        return (self.seen - self.behind) / self.seen if self.seen else 0.0
 
 
 @lru_cache(maxsize=64)
@@ -50,12 +56,21 @@ def _lattice(fm: FaceModel) -> np.ndarray:
     return np.stack([np.zeros_like(yy), yy, zz], axis=-1).reshape(-1, 3)
 
 
-def region_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
-                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
-    """Per reference region: how many of its lattice points the depth puts on, behind or in front
-    of the face at ``pose`` (``on_face_mm``: the plane fit's inlier distance)."""
+@lru_cache(maxsize=64)
+def _top_band(fm: FaceModel) -> np.ndarray:
+    """(NY_BAND * NZ_BAND, 3) model points of a band just above the face's top edge, across its middle."""
+    y = fm.width_mm * 0.4 * np.linspace(-1.0, 1.0, _NY_BAND)
+    z = fm.height_mm + np.linspace(_BAND_MM[0], _BAND_MM[1], _NZ_BAND)
+    yy, zz = np.meshgrid(y, z)
+    return np.stack([np.zeros(yy.size), yy.ravel(), zz.ravel()], axis=-1)
+
+
+def _depth_against(frame: RGBDFrame, model_pts: np.ndarray, pose: Pose, camera_from_vehicle: RigidTransform,
+                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per model point: has depth, depth behind the face point, depth in front of it (bool arrays)."""
     m2c = model_to_camera(pose, camera_from_vehicle)
-    pts = _lattice(fm) @ m2c.R.T + m2c.t
+    pts = model_pts @ m2c.R.T + m2c.t
     z = pts[:, 2]
     k = frame.intrinsics
     h, w = frame.depth.shape
@@ -67,8 +82,29 @@ def region_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehi
     d[inside] = frame.depth[v[inside].astype(np.int64), u[inside].astype(np.int64)] * frame.depth_scale_mm
     has = inside & (d >= min_depth_mm) & (d <= max_depth_mm)
     diff = d - z
+    return has, has & (diff > on_face_mm), has & (diff < -on_face_mm)
+
+
+def region_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
+                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
+    """Per reference region: how many of its lattice points the depth puts on, behind or in front
+    of the face at ``pose`` (``on_face_mm``: the plane fit's inlier distance)."""
+    has, behind, hidden = _depth_against(frame, _lattice(fm), pose, camera_from_vehicle, on_face_mm,
+                                         min_depth_mm, max_depth_mm)
     n_regions = len(fm.region_names)
-    hidden = (has & (diff < -on_face_mm)).reshape(n_regions, -1).sum(axis=1).tolist()
-    behind = (has & (diff > on_face_mm)).reshape(n_regions, -1).sum(axis=1).tolist()
-    seen = has.reshape(n_regions, -1).sum(axis=1).tolist()
-    return [RegionSupport(name, seen[i] - hidden[i], behind[i], hidden[i]) for i, name in enumerate(fm.region_names)]
+    n_hidden = hidden.reshape(n_regions, -1).sum(axis=1).tolist()
+    n_behind = behind.reshape(n_regions, -1).sum(axis=1).tolist()
+    n_has = has.reshape(n_regions, -1).sum(axis=1).tolist()
+    return [RegionSupport(name, n_has[i] - n_hidden[i], n_behind[i], n_hidden[i])
+            for i, name in enumerate(fm.region_names)]
+
+
+def above_top(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
+              on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> RegionSupport:
+    """The band just above the face's top edge: ``seen - behind`` of its points lie on the face
+    plane, i.e. something solid continues the face upward there (a taller carrier's front, a
+    flush load or a stacked carrier)."""
+    has, behind, hidden = _depth_against(frame, _top_band(fm), pose, camera_from_vehicle, on_face_mm,
+                                         min_depth_mm, max_depth_mm)
+    n_hidden = int(hidden.sum())
+    return RegionSupport("above the top edge", int(has.sum()) - n_hidden, int(behind.sum()), n_hidden)

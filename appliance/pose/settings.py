@@ -168,6 +168,12 @@ class ValiditySettings(_Settings):
                                       "part means another carrier type or a wrong pose (0..1; needs "
                                       "pose.pattern_check). On five tuning splits two wrong types scored 0.6 and "
                                       "0.8; of 4140 correct valid poses 5 scored above 0.45 (at most 0.71).")
+    one_edge_max_above_top: float = Field(
+        0.8, gt=0, le=1, description="With one side edge hidden (the width unmeasured), the largest share of a band "
+                                     "15-40 mm above the face's top edge whose depth lies on the face plane: the "
+                                     "face continuing upward is a taller carrier's front (a mesh box's base, 190 mm, "
+                                     "under a 144 mm pallet request) as often as a flush load. Tuning splits: wrong "
+                                     "types 1.0, correct one-edge poses above 0.8 in 6 of 172 (0..1).")
     min_region_points: int = Field(
         5, ge=1, le=15, description="A reference region is judged only when at least this many of its 15 sample "
                                     "points have depth and are not hidden by something nearer.")

@@ -170,6 +170,14 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     if not (abs(est.bottom_z_mm) <= h_tol):
         fail("on_floor", f"face bottom {est.bottom_z_mm:.0f} mm above the floor (± {h_tol:.0f} mm)")
 
+    # One edge hidden: nothing measured the width, so the face must at least end where its top is.
+    top = est.above_top
+    if len(edges) == 1 and top is not None and top.seen >= v.min_region_points \
+            and top.on_face_share > v.one_edge_max_above_top:
+        fail("face_top", f"the face continues above its top edge ({top.seen - top.behind} of {top.seen} points on "
+                         f"the plane > {v.one_edge_max_above_top:.0%}) and one side edge is hidden: a taller "
+                         f"carrier of another type?")
+
     # The catalogue's solid parts where the pose puts them.
     for r in est.pattern:
         if r.seen >= v.min_region_points and r.behind_share > v.max_region_behind_share:

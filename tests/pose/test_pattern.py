@@ -55,3 +55,39 @@ def test_a_region_with_depth_behind_the_face_refuses(catalogue, euro):
     # too few points seen (hidden or no depth): the region is not judged
     few = [RegionSupport("block_middle", 4, 4, 11)] + tr.estimate.pattern[1:]
     assert judge(replace(tr.estimate, pattern=few), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
+
+
+def test_above_the_top_edge_a_mesh_box_base_continues_where_a_pallet_ends(catalogue):
+    from scene import Placed, Scene, render
+
+    from appliance.pose.pattern import above_top
+
+    euro, box = catalogue.get("euro_pallet"), catalogue.get("gitterbox")
+    fm = face_model(euro)
+    at = Pose(2000.0, 0.0, 3.0)
+    for carrier, continues in ((euro, False), (box, True)):
+        frame, T = render(Scene([Placed(carrier, at)], seed=2))
+        band = above_top(frame, fm, at, T.inverse(), 15.0, 200.0, 10000.0)
+        assert band.seen >= 9, band
+        assert (band.on_face_share > 0.8) is continues, (carrier.name, band)
+
+
+def test_a_face_that_continues_above_its_top_refuses_only_a_one_edge_pose(catalogue, euro):
+    s, _ = euro
+    det = OracleLandmarkDetector()
+    det.set_truth(s.landmarks_px, 0)
+    ct = catalogue.get("euro_pallet")
+    tr = Pipeline(catalogue, det).process_traced(s.frame, DetectionRequest(ct.code, s.request.expected),
+                                                 s.vehicle_from_camera)
+    est = tr.estimate
+    assert tr.result.valid and est.above_top is not None
+    lm = Landmarks(np.asarray(s.landmarks_px, dtype=float), np.ones(4))
+    settings = Pipeline(catalogue, det).validity
+    continues = RegionSupport("above the top edge", 16, 0, 0)
+    assert judge(replace(est, above_top=continues), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
+    hidden_left = replace(est.left, rows=0, hidden_rows=est.left.rows_searched)
+    one_edge = replace(est, left=hidden_left, above_top=continues)
+    verdict = judge(one_edge, lm, s.request.expected, settings, Envelope())
+    assert verdict.failed == ("face_top",), verdict.detail
+    assert judge(replace(one_edge, above_top=RegionSupport("above the top edge", 16, 14, 0)), lm,
+                 s.request.expected, settings, Envelope()).code is ResultCode.OK
