@@ -8,10 +8,15 @@ import sys
 import time
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from appliance.catalogue import load_catalogue
 from appliance.errors import ConfigError
+from appliance.synth.scene import SceneOptions
 
 RESOLUTION_CHOICES = {"640x480": (640, 480), "848x480": (848, 480), "1280x720": (1280, 720), "mixed": None}
+# scene mix shares the command line can change
+SHARE_OPTIONS = ("no_carrier_share", "second_carrier_share", "occlusion_share")
 
 
 def _recording_available() -> bool:
@@ -29,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scene-size", type=int, default=100, help="images per BOP scene folder (default 100)")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the built-in carrier_types/)")
     p.add_argument("--preview", action="store_true", help="also write OUT/preview.png (contact sheet)")
+    for name in SHARE_OPTIONS:
+        field = SceneOptions.model_fields[name]
+        p.add_argument(f"--{name.replace('_', '-')}", type=float, metavar="SHARE",
+                       help=f"{field.description.rstrip('.')}, share 0..1 (default {field.default:g}); more of "
+                            "them make a split to hunt for false-valid results on")
     if _recording_available():
         p.add_argument("--recording", type=int, default=0, metavar="N",
                        help="also write N RealSense .db3 approach recordings (15 fps, 640x480) with per-frame "
@@ -55,9 +65,15 @@ def run(args: argparse.Namespace) -> int:
             rate = n / max(time.perf_counter() - t0, 1e-9)
             print(f"\r{n}/{args.frames} frames ({rate:.1f} frames/s)", end="", file=sys.stderr, flush=True)
 
+    shares = {n: getattr(args, n) for n in SHARE_OPTIONS if getattr(args, n, None) is not None}
+    try:
+        options = SceneOptions(**shares) if shares else None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ConfigError(f"--{str(err['loc'][0]).replace('_', '-')}: {err['msg']}") from exc
     generate(args.out, args.frames, args.seed, args.split, args.types,
              resolution=RESOLUTION_CHOICES[args.resolution], scene_size=args.scene_size, catalogue=catalogue,
-             progress=progress)
+             options=options, progress=progress)
     dt = time.perf_counter() - t0
     print(file=sys.stderr)
     print(f"wrote {args.frames} frames to {args.out / args.split} in {dt:.1f} s ({args.frames / dt:.1f} frames/s)")

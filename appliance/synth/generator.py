@@ -195,6 +195,7 @@ def generate(
     record_provenance(Path(out_dir), split, {
         "frames": frames, "seed": seed, "types": list(types or catalogue.names()),
         "resolution": f"{resolution[0]}x{resolution[1]}" if resolution else "mixed", "scene_size": scene_size,
+        **({"scene_options": options.model_dump(exclude_defaults=True)} if options is not None else {}),
         "seconds": round(time.monotonic() - started, 1), "generator": generator_version()})
     return frames
 

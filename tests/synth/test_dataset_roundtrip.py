@@ -1,5 +1,7 @@
 """The reader loads what the generator wrote; the commands run end to end; approach sequences."""
 
+import json
+
 import numpy as np
 
 from appliance.cli import main
@@ -42,8 +44,6 @@ def test_generate_is_deterministic(tmp_path, catalogue):
 
 
 def test_generate_records_how_each_split_was_made(tmp_path, catalogue):
-    import json
-
     from appliance.commands.train import _dataset_provenance
 
     generate(tmp_path, 2, seed=11, split="train", types=["klt_6280"], resolution=(640, 480), catalogue=catalogue)
@@ -106,3 +106,16 @@ def test_synth_writes_approach_recordings_with_ground_truth(tmp_path):
     last = gt.for_frame(2)
     assert last.request.carrier_type == "klt_6280" and last.target is not None
     assert 700 < last.true_pose().depth_mm < 1000
+
+
+def test_synth_scene_shares_from_the_command_line(tmp_path, capsys):
+    # a split rich in absent carriers: every request of it names a type that is not in view
+    out = tmp_path / "hunt"
+    assert main(["synth", str(out), "--frames", "3", "--seed", "4", "--split", "test", "--resolution", "640x480",
+                 "--no-carrier-share", "1", "--occlusion-share", "0.9"]) == 0
+    requests = json.loads((out / "test" / "000000" / "scene_request.json").read_text())
+    assert len(requests) == 3 and all(r["target"] is None for r in requests.values())
+    prov = json.loads((out / "synth.json").read_text())["splits"]["test"]
+    assert prov["scene_options"] == {"no_carrier_share": 1.0, "occlusion_share": 0.9}
+    assert main(["synth", str(out), "--frames", "1", "--occlusion-share", "1.5"]) == 2
+    assert "--occlusion-share" in capsys.readouterr().err
