@@ -7,7 +7,9 @@ really there: a narrower carrier of another type (a mesh box's base under a pall
 fits a plane and one edge just as well. Each reference region (blocks, feet, walls: solid by
 the catalogue) is sampled at a small lattice of face points, placed by the pose, and the depth
 there is compared with where the face should be: in front is something hiding it, behind is
-a hole where the catalogue has wood or steel.
+a hole where the catalogue has wood or steel. A band just above the top edge is sampled the
+same way: a face that goes on upward there belongs to a taller carrier (or carries a flush
+load), which matters when one side edge is hidden and the width cannot tell.
 """
 
 from __future__ import annotations

@@ -158,7 +158,8 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
         # The other edge, though not confirmed, may still have been found in a few rows: where it
         # contradicts the catalogue width that is evidence of another carrier type (a mesh box's
         # 835 mm base under a Euro pallet request), which the one-edge pose cannot see by itself.
-        partial = next((e for e in (est.left, est.right) if e is not None and e not in edges and e.rows >= 3), None)
+        other = est.right if edges[0] is est.left else est.left
+        partial = other if other is not None and other.rows >= 3 else None
         if partial is not None:
             width = est.left.s_mm - est.right.s_mm
             if not (abs(width - fm.width_mm) <= w_tol):
