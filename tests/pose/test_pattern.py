@@ -24,6 +24,19 @@ def euro(catalogue):
     return s, true
 
 
+@pytest.fixture(scope="module")
+def traced(catalogue, euro):
+    """The euro frame through the pipeline with the true corners: its estimate, corners and validity settings."""
+    s, _ = euro
+    det = OracleLandmarkDetector()
+    det.set_truth(s.landmarks_px, 0)
+    pipeline = Pipeline(catalogue, det)
+    tr = pipeline.process_traced(s.frame, DetectionRequest(catalogue.get("euro_pallet").code, s.request.expected),
+                                  s.vehicle_from_camera)
+    lm = Landmarks(np.asarray(s.landmarks_px, dtype=float), np.ones(4))
+    return tr, lm, pipeline.validity
+
+
 def test_at_the_true_pose_the_blocks_are_on_the_face_and_beside_it_they_are_holes(catalogue, euro):
     s, true = euro
     fm = face_model(catalogue.get("euro_pallet"))
@@ -36,16 +49,10 @@ def test_at_the_true_pose_the_blocks_are_on_the_face_and_beside_it_they_are_hole
     assert beside["block_middle"].behind_share > 0.6, beside
 
 
-def test_a_region_with_depth_behind_the_face_refuses(catalogue, euro):
+def test_a_region_with_depth_behind_the_face_refuses(euro, traced):
     s, _ = euro
-    det = OracleLandmarkDetector()
-    det.set_truth(s.landmarks_px, 0)
-    ct = catalogue.get("euro_pallet")
-    tr = Pipeline(catalogue, det).process_traced(s.frame, DetectionRequest(ct.code, s.request.expected),
-                                                 s.vehicle_from_camera)
+    tr, lm, settings = traced
     assert tr.result.valid and len(tr.estimate.pattern) == 5
-    lm = Landmarks(np.asarray(s.landmarks_px, dtype=float), np.ones(4))
-    settings = Pipeline(catalogue, det).validity
     for behind, valid in ((2, True), (12, False)):
         pattern = [RegionSupport("block_middle", 15, behind, 0)] + tr.estimate.pattern[1:]
         verdict = judge(replace(tr.estimate, pattern=pattern), lm, s.request.expected, settings, Envelope())
@@ -72,17 +79,11 @@ def test_above_the_top_edge_a_mesh_box_base_continues_where_a_pallet_ends(catalo
         assert (band.on_face_share > 0.8) is continues, (carrier.name, band)
 
 
-def test_a_face_that_continues_above_its_top_refuses_only_a_one_edge_pose(catalogue, euro):
+def test_a_face_that_continues_above_its_top_refuses_only_a_one_edge_pose(euro, traced):
     s, _ = euro
-    det = OracleLandmarkDetector()
-    det.set_truth(s.landmarks_px, 0)
-    ct = catalogue.get("euro_pallet")
-    tr = Pipeline(catalogue, det).process_traced(s.frame, DetectionRequest(ct.code, s.request.expected),
-                                                 s.vehicle_from_camera)
+    tr, lm, settings = traced
     est = tr.estimate
     assert tr.result.valid and est.above_top is not None
-    lm = Landmarks(np.asarray(s.landmarks_px, dtype=float), np.ones(4))
-    settings = Pipeline(catalogue, det).validity
     continues = RegionSupport("above the top edge", 16, 0, 0)
     assert judge(replace(est, above_top=continues), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
     hidden_left = replace(est.left, rows=0, hidden_rows=est.left.rows_searched)
