@@ -138,7 +138,7 @@ async def _demo(args: argparse.Namespace) -> int:
                 req, at_s = item
                 await asyncio.sleep(max(0.0, t_plan + at_s - time.monotonic()))
             else:
-                await _clear_of_approach_end(service, camera)
+                await _clear_of_approach_end(service, camera, args.continuous_s if item == "continuous" else 0.0)
                 req = _next_request(item, service, camera, catalogue, args.continuous_s)
             r = await sim.request(req)
             results = seen.get(r.request_id, Seen()).results
@@ -182,14 +182,17 @@ def _replay_plan(args: argparse.Namespace, catalogue) -> list | None:
     return plan
 
 
-async def _clear_of_approach_end(service, camera, min_frames_left: int = 2) -> None:
-    """Wait while the synthetic camera is in the last frames of an approach: a request made there
-    is answered from the next approach's first frame, which shows another carrier type (a correct
-    NO_CARRIER, but not what a PLC asking about the carrier in front of it would see)."""
+async def _clear_of_approach_end(service, camera, hold_s: float = 0.0) -> None:
+    """Wait while the synthetic camera is in the last frames of an approach (for a continuous
+    request, the frames it is held for as well): a request made there is answered from the next
+    approach's frames, which show another carrier type (a correct NO_CARRIER, but not what a PLC
+    asking about the carrier in front of it would see)."""
     left = getattr(camera, "frames_left_in_approach", None)
     if left is None:
         return
-    for _ in range(200):  # a few frames at most; bounded in case the camera stalls
+    fps = camera.options.fps if camera.options.fps > 0 else 15.0
+    min_frames_left = 2 + math.ceil(hold_s * fps)
+    for _ in range(200):  # the held frames and two more at most; bounded in case the camera stalls
         frame = service.hub.latest
         if frame is None or left(frame.frame_number) >= min_frames_left:
             return

@@ -63,3 +63,34 @@ def test_bench_prints_the_latency_breakdown_and_the_continuous_table(capsys, tmp
     rows = [line for line in out.splitlines() if re.match(r"^\s+[12] +\d", line)]
     assert len(rows) == 2, out  # one line a second: results/s, frames/s, latency, RSS
     assert "% of the frames answered" in out
+
+
+def test_demo_asks_no_continuous_request_that_would_outlast_the_approach():
+    # A continuous request held into the next approach is answered from frames of another carrier
+    # type (NO_CARRIER): the demo waits for an approach with the held frames still to come.
+    import asyncio
+    from types import SimpleNamespace
+
+    from appliance.commands.demo import _clear_of_approach_end
+    from plugins.cameras.synthetic import SyntheticCamera
+
+    camera = SyntheticCamera(SyntheticCamera.Options(frames_per_approach=40, fps=15))
+
+    class Hub:  # the newest frame, one frame further at every look
+        def __init__(self, first: int) -> None:
+            self.n = first - 1
+
+        @property
+        def latest(self):
+            self.n += 1
+            return SimpleNamespace(frame_number=self.n)
+
+    def first_frame_asked(start: int, hold_s: float) -> int:
+        service = SimpleNamespace(hub=Hub(start))
+        asyncio.run(_clear_of_approach_end(service, camera, hold_s))
+        return service.hub.n
+
+    assert first_frame_asked(20, 0.5) == 20                  # 19 frames left, 8 held + 2
+    assert first_frame_asked(30, 0.5) == 40                  # 9 left: wait for the next approach
+    assert first_frame_asked(36, 0.0) == 36                  # a single shot needs two frames left
+    assert first_frame_asked(38, 0.0) == 40
