@@ -114,6 +114,14 @@ class ValiditySettings(_Settings):
         description="Every one of the four landmarks needs at least this confidence (0..1). Low: the pose rests on "
                     "the depth plane and the side edges, and the 3D size, PnP and edge checks refuse wrong corners; "
                     "a hidden corner alone should not refuse a frame (docs/commissioning.md, section 9).")
+    min_sure_corners: int = Field(
+        2, ge=0, le=4,
+        description="At least this many landmarks need a confidence of sure_corner_confidence: two corners bound "
+                    "the side or edge the pose can rest on. A mesh box's base half behind a column answered a KLT "
+                    "request valid with one sure corner (seed-9304 frame 13/34); of 1160 correct valid poses on two "
+                    "tuning splits none had fewer than two.")
+    sure_corner_confidence: float = Field(
+        0.5, ge=0, le=1, description="The confidence from which a landmark counts as sure for min_sure_corners (0..1).")
     face_width_tolerance_mm: float = Field(
         20.0, ge=0, description="The measured face width may differ from the catalogue's by this much, mm "
                                 "(the larger of this and face_width_tolerance_pct applies).")

@@ -125,6 +125,10 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
 
     if min(conf) < v.min_landmark_confidence:
         fail("landmark_confidence", f"landmark confidence {min(conf):.2f} < {v.min_landmark_confidence:g}")
+    sure = sum(c >= v.sure_corner_confidence for c in conf)
+    if sure < v.min_sure_corners:
+        fail("sure_corners", f"{sure} landmark(s) with confidence >= {v.sure_corner_confidence:g}, "
+                             f"fewer than {v.min_sure_corners}: the detector has not seen the face's shape")
     q = _quad_problem(np.asarray(landmarks.points, dtype=float), v.min_quad_area_px)
     if q:
         fail("landmark_geometry", q)

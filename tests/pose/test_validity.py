@@ -108,6 +108,20 @@ def test_one_unsure_corner_refuses_only_below_the_confidence_floor(catalogue, eu
         assert r.code is ResultCode.LOW_CONFIDENCE and "landmark confidence 0.10 < 0.2" in r.detail
 
 
+@pytest.mark.parametrize("confidence, valid", [((0.7, 0.45, 0.4, 0.45), False), ((0.7, 0.3, 0.55, 0.3), True)])
+def test_a_pose_needs_two_sure_corners(catalogue, euro_frame, confidence, valid):
+    # true corners, but with one sure corner the detector has not seen the face's shape (a mesh box's
+    # base half behind a column passed every other check under a KLT request); two suffice
+    det = _FixedLandmarks(Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), np.array(confidence)))
+    ct = catalogue.get("euro_pallet")
+    r = Pipeline(catalogue, det).process(euro_frame.frame, DetectionRequest(ct.code, euro_frame.request.expected),
+                                         euro_frame.vehicle_from_camera)
+    assert r.valid is valid, r.detail
+    assert ("sure_corners" in r.failed_checks) is not valid
+    if not valid:
+        assert r.failed_checks == ("sure_corners",) and "1 landmark(s) with confidence >= 0.5" in r.detail
+
+
 def test_pose_outside_the_envelope_is_out_of_range(catalogue, euro_frame):
     true = _pose(euro_frame)
     far = Pose(true.depth_mm, true.offset_mm + 350.0, true.yaw_deg)
