@@ -93,15 +93,19 @@ class _FixedLandmarks:
         return self.landmarks
 
 
+def _with_confidence(catalogue, s, confidence):
+    """The Euro pallet frame's result with its true corners at the given detector confidences."""
+    det = _FixedLandmarks(Landmarks(np.asarray(s.landmarks_px, dtype=float), np.array(confidence, dtype=float)))
+    ct = catalogue.get("euro_pallet")
+    return Pipeline(catalogue, det).process(s.frame, DetectionRequest(ct.code, s.request.expected),
+                                            s.vehicle_from_camera)
+
+
 @pytest.mark.parametrize("weakest, valid", [(0.1, False), (0.3, True)])
 def test_one_unsure_corner_refuses_only_below_the_confidence_floor(catalogue, euro_frame, weakest, valid):
     # the pose rests on the depth plane and the side edges: a corner the detector is unsure of (occluded,
     # dark) costs nothing above validity.min_landmark_confidence (default 0.2), below it the frame is refused
-    conf = np.array([0.95, 0.95, weakest, 0.95])
-    det = _FixedLandmarks(Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), conf))
-    ct = catalogue.get("euro_pallet")
-    r = Pipeline(catalogue, det).process(euro_frame.frame, DetectionRequest(ct.code, euro_frame.request.expected),
-                                         euro_frame.vehicle_from_camera)
+    r = _with_confidence(catalogue, euro_frame, (0.95, 0.95, weakest, 0.95))
     assert r.valid is valid, r.detail
     assert ("landmark_confidence" in r.failed_checks) is not valid
     if not valid:
@@ -112,10 +116,7 @@ def test_one_unsure_corner_refuses_only_below_the_confidence_floor(catalogue, eu
 def test_a_pose_needs_two_sure_corners(catalogue, euro_frame, confidence, valid):
     # true corners, but with one sure corner the detector has not seen the face's shape (a mesh box's
     # base half behind a column passed every other check under a KLT request); two suffice
-    det = _FixedLandmarks(Landmarks(np.asarray(euro_frame.landmarks_px, dtype=float), np.array(confidence)))
-    ct = catalogue.get("euro_pallet")
-    r = Pipeline(catalogue, det).process(euro_frame.frame, DetectionRequest(ct.code, euro_frame.request.expected),
-                                         euro_frame.vehicle_from_camera)
+    r = _with_confidence(catalogue, euro_frame, confidence)
     assert r.valid is valid, r.detail
     assert ("sure_corners" in r.failed_checks) is not valid
     if not valid:
