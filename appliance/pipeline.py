@@ -27,7 +27,7 @@ from appliance.catalogue import Catalogue
 from appliance.detector import LandmarkDetector
 from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
 from appliance.geometry import RigidTransform
-from appliance.pose.completion import complete_landmarks
+from appliance.pose.completion import place_unsure_corners
 from appliance.pose.estimator import PoseEstimate, PoseEstimator
 from appliance.pose.paper import PaperPositioner
 from appliance.pose.settings import PoseSettings, ValiditySettings
@@ -129,11 +129,13 @@ class Pipeline:
                 return self._paper(frame, carrier, landmarks, T, stage, done)
             t = time.perf_counter()
             est = self.estimator.estimate(frame, landmarks, carrier, T)
-            reported = self._place_unsure(landmarks, est, carrier, frame, T)
             stage["pose"] = (time.perf_counter() - t) * 1000.0
             t = time.perf_counter()
             verdict = judge(est, landmarks, request.expected, self.validity, self.envelope)
             stage["validity"] = (time.perf_counter() - t) * 1000.0
+            t = time.perf_counter()
+            reported = self._place_unsure(landmarks, est, carrier, frame, T, request.expected)
+            stage["placement"] = (time.perf_counter() - t) * 1000.0
         except Exception as exc:  # a bug or a frame we did not foresee: answer, log, keep serving
             log.warning("pose estimation failed on frame %s: %s", frame.frame_number, exc, exc_info=True)
             return Trace(done(ResultCode.INTERNAL_ERROR, f"pose estimation failed: {type(exc).__name__}: {exc}",
@@ -145,13 +147,14 @@ class Pipeline:
         return Trace(result, est, est.pose, landmarks)
 
     def _place_unsure(self, landmarks: Landmarks, est: PoseEstimate, carrier, frame: RGBDFrame,
-                      T: RigidTransform) -> Landmarks:
-        """The landmarks to report: hidden corners where the pose and the known rectangle put them."""
+                      T: RigidTransform, expected: Pose) -> Landmarks:
+        """The landmarks to report: hidden corners where the pose and the known rectangle put them
+        (reported only: the pose and its validity were judged on the detector's corners)."""
         ps = self.pose_settings
-        if ps.place_unsure_below <= 0 or est.pose is None:
+        if ps.place_unsure_below <= 0:
             return landmarks
-        placed = complete_landmarks(landmarks, est.pose, carrier, frame.intrinsics, T,
-                                    ps.place_unsure_below, ps.place_max_residual_px)
+        placed = place_unsure_corners(self.estimator, est, frame, landmarks, carrier, T, expected, self.envelope,
+                                      ps.place_unsure_below, ps.place_max_residual_px)
         return landmarks if placed is None else placed.landmarks
 
     def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,

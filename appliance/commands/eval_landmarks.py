@@ -31,9 +31,10 @@ from appliance.domain import Pose
 from appliance.errors import ApplianceError
 from appliance.landmarks import metrics as M
 from appliance.landmarks.model_card import threads_label, write_card
-from appliance.pose.completion import complete_landmarks
+from appliance.pose.completion import place_unsure_corners
 from appliance.pose.estimator import PoseEstimator
 from appliance.pose.settings import PoseSettings
+from appliance.pose.validity import Envelope
 
 log = logging.getLogger(__name__)
 
@@ -148,7 +149,7 @@ def evaluate(args: argparse.Namespace) -> dict:
             "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
             "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
             "frames_placed": placing.frames_placed, "corners_placed": placing.corners_placed,
-            "frames_unsure": placing.frames_unsure, "pose_ms": M.summary(np.array(placing.ms)),
+            "frames_sure_half": placing.frames_sure_half, "frames_unsure": placing.frames_unsure, "pose_ms": M.summary(np.array(placing.ms)),
         }
     if bench_samples:
         # one session alive at a time: idle worker threads of another session must not share the cores
@@ -173,8 +174,9 @@ class PlacedCorners:
         self.settings = PoseSettings(place_unsure_below=unsure_below)
         self.estimator = PoseEstimator(self.settings)
         self.estimator.prepare(catalogue)
+        self.envelope = Envelope()  # the service's default envelope
         self.table = M.ErrorTable()
-        self.frames_unsure = self.frames_placed = self.corners_placed = 0
+        self.frames_unsure = self.frames_placed = self.corners_placed = self.frames_sure_half = 0
         self.ms: list[float] = []
 
     def complete(self, sample, carrier, lm):
@@ -184,12 +186,14 @@ class PlacedCorners:
         self.frames_unsure += 1
         t = time.perf_counter()
         est = self.estimator.estimate(sample.frame, lm, carrier, sample.vehicle_from_camera)
-        placed = complete_landmarks(lm, est.pose, carrier, sample.frame.intrinsics, sample.vehicle_from_camera,
-                                    s.place_unsure_below, s.place_max_residual_px)
+        placed = place_unsure_corners(self.estimator, est, sample.frame, lm, carrier, sample.vehicle_from_camera,
+                                      sample.request.expected, self.envelope, s.place_unsure_below,
+                                      s.place_max_residual_px)
         self.ms.append((time.perf_counter() - t) * 1000.0)
         if placed is None:
             return lm
         self.frames_placed += 1
+        self.frames_sure_half += placed.sure_half
         self.corners_placed += sum(placed.landmarks.placed)
         return placed.landmarks
 
@@ -293,7 +297,8 @@ def _print_placed(w, p: dict) -> None:
     ok_acc = a["cm"]["mean"] <= TARGET_MEAN_CM and a["px"]["mean"] <= TARGET_MEAN_PX
     w(f"  as the service reports them, corners of confidence < {p['place_unsure_below']:g} placed from the pose and "
       f"the face rectangle ({p['corners_placed']} corners in {p['frames_placed']} of {p['frames_unsure']} frames "
-      f"with such a corner; the others failed the {p['max_residual_px']:g} px check and keep the network's):\n")
+      f"with such a corner, {p.get('frames_sure_half', 0)} of them at the pose of the sure half of the face; the "
+      f"others failed the {p['max_residual_px']:g} px check and keep the network's):\n")
     w(f"    mean error {a['cm']['mean']:.3f} cm, {a['px']['mean']:.3f} px (target: {'met' if ok_acc else 'NOT met'}); "
       f"within 2 cm, whole envelope {100 * p['within_2cm_envelope']:.2f} % "
       f"(target: {'met' if p['within_2cm_envelope'] >= TARGET_WITHIN_SHARE else 'NOT met'}), "

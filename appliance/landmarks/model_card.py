@@ -67,9 +67,11 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
         pa = placed["groups"]["all"]
         lines += [f"As the service reports them: corners of confidence below {placed['place_unsure_below']:g} placed "
                   "from the measured pose and the catalogue's face rectangle (appliance/pose/completion.py), where "
-                  f"that pose projects onto the sure corners within {placed['max_residual_px']:g} px: "
-                  f"{placed['corners_placed']} corners in {placed['frames_placed']} of the {placed['frames_unsure']} "
-                  "frames with an unsure corner. Validity judges the network's own corners.", "",
+                  f"that pose projects onto the sure corners within {placed['max_residual_px']:g} px (where the "
+                  "unsure corners are all on one side and the first pose misses, the pose fitted to the sure half "
+                  f"of the face): {placed['corners_placed']} corners in {placed['frames_placed']} of the "
+                  f"{placed['frames_unsure']} frames with an unsure corner, {placed.get('frames_sure_half', 0)} of "
+                  "those frames at the sure half's pose. Validity judges the network's own corners.", "",
                   "| group | landmarks | px mean | px median | px p95 | cm mean | cm median | cm p95 |",
                   "|---|---|---|---|---|---|---|---|"]
         lines += [_row(g, placed["groups"][g]) for g in order if g in placed["groups"]]

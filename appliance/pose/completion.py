@@ -6,6 +6,12 @@ yaw and depth, the visible side edge plus the catalogue width the lateral positi
 the catalogue's face corners at that pose places the hidden corners where the known rectangle
 puts them. That is trusted only when the same projection lands on the corners the network did
 see confidently: otherwise the pose itself rests on something wrong and the network's guess stays.
+
+The pose most often rests on something wrong because of the unsure corners themselves: placed
+too far out, they stretch the landmark quadrilateral over the occluder hiding them, and the
+plane fitted inside it tilts onto the occluder. When the unsure corners are all on one side of
+the face, the pose is fitted once more to the sure half of the face only, and that projection
+gets the same test.
 """
 
 from __future__ import annotations
@@ -16,14 +22,42 @@ from dataclasses import dataclass
 import numpy as np
 
 from appliance.catalogue import CarrierType
-from appliance.domain import Landmarks, Pose
+from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import CameraIntrinsics, RigidTransform, project_landmarks
+from appliance.pose.estimator import PoseEstimate, PoseEstimator
+from appliance.pose.validity import EnvelopeLike, within_envelope
 
 
 @dataclass(frozen=True, slots=True)
 class Completion:
     landmarks: Landmarks   # the detector's corners with the unsure ones placed (``placed`` set)
     residual_px: float     # largest distance between projection and detector at the sure corners
+    sure_half: bool = False  # placed at the pose fitted to the sure half of the face
+
+
+def place_unsure_corners(estimator: PoseEstimator, est: PoseEstimate, frame: RGBDFrame, landmarks: Landmarks,
+                         carrier: CarrierType, vehicle_from_camera: RigidTransform, expected: Pose,
+                         envelope: EnvelopeLike, unsure_below: float, max_residual_px: float) -> Completion | None:
+    """``complete_landmarks`` at the estimate's pose; where that fails and the unsure corners all lie
+    on one side of the face (TL, BL left; TR, BR right), again at the pose ``estimator`` fits to the
+    sure half of the face. A pose outside the envelope around ``expected`` places nothing: sure
+    corners on one side do not pin the yaw, and a half face's plane may lie on the occluder.
+    None when neither pose places them."""
+    args = (carrier, frame.intrinsics, vehicle_from_camera, unsure_below, max_residual_px)
+    placed = complete_landmarks(landmarks, _inside(est.pose, expected, envelope), *args)
+    if placed is not None:
+        return placed
+    unsure = np.asarray(landmarks.confidence, dtype=float) < unsure_below
+    left, right = bool(unsure[0] or unsure[3]), bool(unsure[1] or unsure[2])
+    if left == right or int(np.count_nonzero(unsure)) > 2:
+        return None
+    half = estimator.estimate(frame, landmarks, carrier, vehicle_from_camera, face_side=-1 if left else 1)
+    placed = complete_landmarks(landmarks, _inside(half.pose, expected, envelope), *args)
+    return None if placed is None else Completion(placed.landmarks, placed.residual_px, sure_half=True)
+
+
+def _inside(pose: Pose | None, expected: Pose, envelope: EnvelopeLike) -> Pose | None:
+    return pose if pose is not None and pose.is_finite() and within_envelope(pose, expected, envelope) else None
 
 
 def complete_landmarks(landmarks: Landmarks, pose: Pose | None, carrier: CarrierType, intrinsics: CameraIntrinsics,

@@ -85,7 +85,9 @@ class PoseEstimator:
         return self.settings.depth_noise_at_1m_mm * (z_mm / 1000.0) ** 2
 
     def estimate(self, frame: RGBDFrame, landmarks: Landmarks, carrier: CarrierType,
-                 vehicle_from_camera: RigidTransform) -> PoseEstimate:
+                 vehicle_from_camera: RigidTransform, *, face_side: int = 0) -> PoseEstimate:
+        """``face_side`` +1 / -1: fit the plane to the left (model y > 0) / right half of the face only,
+        where the corners of the other side are unsure (hidden behind something nearer)."""
         s = self.settings
         fm = face_model(carrier)
         est = PoseEstimate(face=fm)
@@ -120,7 +122,10 @@ class PoseEstimator:
         cols, rows = np.arange(u0, u1, stride), np.arange(v0, v1, stride)
         fy, fz = apply_h_grid(Hinv, cols, rows)
         cells = fm.cell_index(fy, fz)  # face-map cell of every grid pixel, for the solid and region lookups
-        pick = np.flatnonzero(fm.solid_at(cells, s.face_mask_margin_px * mm_px))
+        solid = fm.solid_at(cells, s.face_mask_margin_px * mm_px)
+        if face_side:
+            solid &= fy * face_side > 0
+        pick = np.flatnonzero(solid)
         if pick.size < 8:
             est.failure = "no solid face area inside the landmarks"
             return est

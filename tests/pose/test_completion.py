@@ -5,11 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from generated_frames import generated
+from scene import Placed, Scene, landmarks_of, render
 
 from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode
 from appliance.geometry import pose_from_model_to_camera
 from appliance.pipeline import Pipeline
-from appliance.pose.completion import complete_landmarks
+from appliance.pose.completion import complete_landmarks, place_unsure_corners
+from appliance.pose.estimator import PoseEstimator
+from appliance.pose.validity import Envelope
 
 
 @pytest.fixture(scope="module")
@@ -64,3 +67,42 @@ def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalo
     off = Pipeline(catalogue, Fixed(), pose=Pipeline(catalogue, Fixed()).pose_settings.model_copy(
         update={"place_unsure_below": 0.0})).process(s.frame, req, s.vehicle_from_camera)
     assert off.landmarks is lm and off.code is tr.result.code
+
+
+def _stretched_over_occluder(catalogue, klt_pose: Pose):
+    """A Euro pallet at 2 m behind a yawed KLT that hides its right end; the detector puts the right
+    corners 40 px too far right, unsure, so the landmark quadrilateral reaches over the KLT."""
+    eu = catalogue.get("euro_pallet")
+    true = Pose(2000.0, 0.0, 2.0)
+    sc = Scene([Placed(eu, true), Placed(catalogue.get("klt_6280"), klt_pose, (40, 90, 170))], seed=3)
+    frame, T = render(sc)
+    true_px = landmarks_of(eu, true, sc)
+    guessed = true_px.copy()
+    guessed[[1, 2]] += np.array([40.0, 0.0])
+    return eu, frame, T, Landmarks(guessed, np.array([0.9, 0.3, 0.3, 0.9])), true_px
+
+
+def test_unsure_corners_on_one_side_are_placed_at_the_pose_of_the_sure_half(catalogue):
+    eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1600.0, -400.0, 20.0))
+    est = PoseEstimator().estimate(frame, lm, eu, T)
+    # the plane of the whole quadrilateral leans onto the KLT: that pose misses the sure corners
+    assert abs(est.pose.yaw_deg - 2.0) > 10.0
+    assert complete_landmarks(lm, est.pose, eu, frame.intrinsics, T, 0.6, 4.0) is None
+    placed = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(), 0.6, 4.0)
+    assert placed is not None and placed.sure_half and placed.landmarks.placed == (False, True, True, False)
+    assert np.linalg.norm(placed.landmarks.points - true_px, axis=1).max() < 1.0
+
+
+def test_a_sure_half_pose_outside_the_envelope_places_nothing(catalogue):
+    # more to the middle and turned further, the KLT takes part of the sure half too: that plane is 20 degrees off
+    eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1850.0, -300.0, 40.0))
+    est = PoseEstimator().estimate(frame, lm, eu, T)
+    half = PoseEstimator().estimate(frame, lm, eu, T, face_side=1)
+    assert abs(half.pose.yaw_deg) > 10.0
+    assert place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(),
+                                0.6, 4.0) is None
+    # without the envelope the half face's pose would place them, since it fits the sure side, 10 px and more off
+    wide = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0),
+                                Envelope(yaw_deg=90.0), 0.6, 4.0)
+    assert wide is not None and wide.sure_half
+    assert np.linalg.norm(wide.landmarks.points - true_px, axis=1).max() > 10.0
