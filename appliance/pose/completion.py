@@ -6,6 +6,8 @@ yaw and depth, the visible side edge plus the catalogue width the lateral positi
 the catalogue's face corners at that pose places the hidden corners where the known rectangle
 puts them. That is trusted only when the same projection lands on the corners the network did
 see confidently: otherwise the pose itself rests on something wrong and the network's guess stays.
+At most two corners are placed (of three or four unsure ones the two least confident), so that
+two are left to check the projection against.
 
 The pose most often rests on something wrong because of the unsure corners themselves: placed
 too far out, they stretch the landmark quadrilateral over the occluder hiding them, and the
@@ -47,13 +49,29 @@ def place_unsure_corners(estimator: PoseEstimator, est: PoseEstimate, frame: RGB
     placed = complete_landmarks(landmarks, _inside(est.pose, expected, envelope), *args)
     if placed is not None:
         return placed
-    unsure = np.asarray(landmarks.confidence, dtype=float) < unsure_below
+    unsure = corners_to_place(landmarks.confidence, unsure_below)
+    if unsure is None:
+        return None
     left, right = bool(unsure[0] or unsure[3]), bool(unsure[1] or unsure[2])
-    if left == right or int(np.count_nonzero(unsure)) > 2:
+    if left == right:
         return None
     half = estimator.estimate(frame, landmarks, carrier, vehicle_from_camera, face_side=-1 if left else 1)
     placed = complete_landmarks(landmarks, _inside(half.pose, expected, envelope), *args)
     return None if placed is None else Completion(placed.landmarks, placed.residual_px, sure_half=True)
+
+
+def corners_to_place(confidence, unsure_below: float) -> np.ndarray | None:
+    """Mask of the corners to place: those of confidence below ``unsure_below``; of three or four,
+    the two least confident, so that two remain to check the pose against. None when none is unsure."""
+    conf = np.asarray(confidence, dtype=float)
+    unsure = conf < unsure_below
+    n = int(np.count_nonzero(unsure))
+    if n == 0:
+        return None
+    if n > 2:
+        unsure = np.zeros(conf.size, dtype=bool)
+        unsure[np.argsort(conf, kind="stable")[:2]] = True
+    return unsure
 
 
 def _inside(pose: Pose | None, expected: Pose, envelope: EnvelopeLike) -> Pose | None:
@@ -63,14 +81,13 @@ def _inside(pose: Pose | None, expected: Pose, envelope: EnvelopeLike) -> Pose |
 def complete_landmarks(landmarks: Landmarks, pose: Pose | None, carrier: CarrierType, intrinsics: CameraIntrinsics,
                        vehicle_from_camera: RigidTransform, unsure_below: float,
                        max_residual_px: float) -> Completion | None:
-    """The landmarks with each corner of confidence below ``unsure_below`` replaced by the face
-    corner projected at ``pose``; None when no corner is unsure, when fewer than two are sure
-    (nothing to check the projection against), or when the projection misses a sure corner by
-    more than ``max_residual_px``. Confidences are kept as the detector gave them."""
+    """The landmarks with the corners of ``corners_to_place`` replaced by the face corners projected
+    at ``pose``; None when no corner is unsure, when there is no pose, or when the projection misses
+    one of the other two corners by more than ``max_residual_px``. Confidences are kept as the
+    detector gave them."""
     conf = np.asarray(landmarks.confidence, dtype=float)
-    unsure = conf < unsure_below
-    n_unsure = int(np.count_nonzero(unsure))
-    if n_unsure == 0 or n_unsure > 2:
+    unsure = corners_to_place(conf, unsure_below)
+    if unsure is None:
         return None
     if pose is None or not pose.is_finite():
         return None

@@ -93,11 +93,13 @@ class PoseSettings(_Settings):
         0.6, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
                                      "from the pose and the catalogue's face rectangle in the reported landmarks "
                                      "(diagnostic image, eval-landmarks); 0: never. Validity still judges the "
-                                     "detector's own corners. 0.6 was best of 0.5-0.7 on a tuning split (seed "
-                                     "9101); above it too many frames have fewer than two sure corners.")
+                                     "detector's own corners. At most two are placed (of three or four below it, "
+                                     "the two least confident); the other two check the pose. 0.6 was best of "
+                                     "0.5-0.7 on a tuning split (seed 9101).")
     place_max_residual_px: float = Field(
-        4.0, gt=0, le=100, description="Placing unsure corners needs the pose to project onto the sure corners "
-                                       "within this many pixels; otherwise the detector's corners stay.")
+        4.0, gt=0, le=100, description="Placing unsure corners needs the pose to project onto the other two "
+                                       "corners within this many pixels (and to lie inside the envelope); "
+                                       "otherwise the detector's corners stay.")
 
     @model_validator(mode="after")
     def _depth_range(self) -> PoseSettings:

@@ -10,7 +10,7 @@ from scene import Placed, Scene, landmarks_of, render
 from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode
 from appliance.geometry import pose_from_model_to_camera
 from appliance.pipeline import Pipeline
-from appliance.pose.completion import complete_landmarks, place_unsure_corners
+from appliance.pose.completion import complete_landmarks, corners_to_place, place_unsure_corners
 from appliance.pose.estimator import PoseEstimator
 from appliance.pose.validity import Envelope
 
@@ -43,9 +43,20 @@ def test_no_placement_when_the_pose_misses_the_sure_corners(catalogue, occluded)
     wrong = Pose(true.depth_mm, true.offset_mm + 60.0, true.yaw_deg)
     assert complete_landmarks(lm, wrong, *args) is None
     assert complete_landmarks(lm, None, *args) is None
-    # nothing unsure, or too few sure corners to check the pose against
+    # nothing unsure
     assert complete_landmarks(Landmarks(lm.points, np.full(4, 0.9)), true, *args) is None
-    assert complete_landmarks(Landmarks(lm.points, np.array([0.1, 0.1, 0.9, 0.1])), true, *args) is None
+
+
+def test_of_three_unsure_corners_the_two_least_confident_are_placed(catalogue, occluded):
+    s, lm, true_px, true = occluded  # corners 0 and 3 are 12 px off
+    ct = catalogue.get("euro_pallet")
+    args = (ct, s.frame.intrinsics, s.vehicle_from_camera, 0.6, 4.0)
+    c = complete_landmarks(Landmarks(lm.points, np.array([0.3, 0.55, 0.9, 0.2])), true, *args)
+    assert c is not None and c.landmarks.placed == (True, False, False, True)
+    np.testing.assert_allclose(c.landmarks.points, true_px, atol=1e-6)
+    # the 0.55 corner is left to check the pose against: a wrong one refuses the placement
+    assert complete_landmarks(Landmarks(lm.points, np.array([0.3, 0.2, 0.9, 0.55])), true, *args) is None
+    assert corners_to_place(np.array([0.1, 0.1, 0.1, 0.1]), 0.6).tolist() == [True, True, False, False]
 
 
 def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalogue, occluded):
