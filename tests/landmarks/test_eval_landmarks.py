@@ -55,6 +55,7 @@ def test_eval_landmarks_prints_both_models_and_writes_the_card(tiny_model, tiny_
     assert placed["groups"]["all"]["px"]["n"] == 16 and "unsure placed" in out
     assert placed["frames_placed"] <= placed["frames_unsure"] <= 4
     assert placed["corners_placed"] <= 2 * placed["frames_placed"]
+    assert 0 <= placed["frames_sure_half"] <= placed["frames_placed"] and "sure half" in out
     assert "study regression" in doc["models"] and "placed" not in doc["models"]["study regression"]
     text = card.read_text()
     assert tiny_model[0]["sha256"] in text and "| all | 16 |" in text

@@ -73,6 +73,7 @@ def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalo
     assert tr.result.code is ResultCode.LOW_CONFIDENCE and "landmark_confidence" in tr.result.failed_checks
     reported = tr.result.landmarks
     assert reported.placed == (True, False, False, True), tr.result.detail
+    assert {"pose", "validity", "placement"} <= tr.result.stage_ms.keys()  # placement is timed on its own
     err = np.linalg.norm(reported.points - true_px, axis=1)
     assert err[[0, 3]].max() < 2.0  # from 12 px off to where the corners are
     off = Pipeline(catalogue, Fixed(), pose=Pipeline(catalogue, Fixed()).pose_settings.model_copy(
