@@ -25,8 +25,9 @@ from appliance.domain import Pose
 from appliance.pose.edges import EdgeFit, tangent
 from appliance.pose.plane import LineFit
 
-# Manufacturing spread of a carrier's face width (one sigma) when one edge and the
-# catalogue width place the centre, mm.
+# Manufacturing spread of a carrier's face width, one sigma, mm (EPAL allows +-3 mm on a new
+# pallet). When one edge and the catalogue width place the centre, half of the width's
+# deviation moves the centre.
 WIDTH_SIGMA_MM = 3.0
 
 
@@ -46,11 +47,11 @@ def fuse(line: LineFit, normal: np.ndarray, rho: float, width_mm: float, camera_
         source = "edges"
     elif left is not None:
         s_c = left.s_mm - width_mm / 2.0
-        var_s = left.sigma_mm ** 2 + WIDTH_SIGMA_MM ** 2
+        var_s = left.sigma_mm ** 2 + (WIDTH_SIGMA_MM / 2.0) ** 2
         source = "left edge"
     elif right is not None:
         s_c = right.s_mm + width_mm / 2.0
-        var_s = right.sigma_mm ** 2 + WIDTH_SIGMA_MM ** 2
+        var_s = right.sigma_mm ** 2 + (WIDTH_SIGMA_MM / 2.0) ** 2
         source = "right edge"
     else:
         s_c = landmark_s
