@@ -30,7 +30,7 @@ from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent
 from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_model, homography
 from appliance.pose.fuse import Fused, fuse
 from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels
-from appliance.pose.pattern import RegionSupport, above_top, region_support
+from appliance.pose.pattern import RegionSupport, above_top, pocket_support, region_support
 from appliance.pose.plane import LineFit, evenly_spaced, fit_face_line
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
@@ -66,6 +66,7 @@ class PoseEstimate:
     neighbours: list[Neighbour] = field(default_factory=list)
     pattern: list[RegionSupport] = field(default_factory=list)  # depth at the reference regions, at the pose
     above_top: RegionSupport | None = None  # depth just above the face's top edge, at the pose
+    pockets: list[RegionSupport] = field(default_factory=list)  # depth in the fork pockets, at the pose
 
 
 class PoseEstimator:
@@ -200,6 +201,7 @@ class PoseEstimator:
             c2v = vehicle_from_camera.inverse()
             est.pattern = region_support(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
             est.above_top = above_top(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
+            est.pockets = pocket_support(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
         s_left = est.left.s_mm if good_l else fused.centre_s + fm.width_mm / 2
         s_right = est.right.s_mm if good_r else fused.centre_s - fm.width_mm / 2
         est.neighbours = find_neighbours(frame, view, fm, normal, rho, s_left, s_right, mm_px,

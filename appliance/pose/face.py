@@ -9,7 +9,7 @@ pixel on solid face, at least m mm from any hole or border" into one table looku
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -35,6 +35,10 @@ class FaceModel:
     region_label: np.ndarray      # (nz, ny) int16 index of the reference region, -1 outside
     region_dist_mm: np.ndarray    # (nz, ny) distance to the region's border, mm
     tolerance: tuple[float, float, float]  # depth %, offset %, yaw deg
+    length_mm: float = 0.0
+    pockets: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (K, 4) like ``regions``
+    pocket_names: tuple[str, ...] = ()
+    solid_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # (P, 6) min xyz, max xyz of non-mesh parts
 
     def corners_yz(self) -> np.ndarray:
         """(4, 2) face coordinates of TL, TR, BR, BL."""
@@ -118,6 +122,12 @@ def face_model(carrier: CarrierType) -> FaceModel:
         regions=np.array(regions, dtype=float), region_names=tuple(r.name for r in carrier.reference_regions),
         solid_dist_mm=_distance_mm(solid), region_label=label, region_dist_mm=rdist,
         tolerance=(tol.depth_pct or 1.0, tol.offset_pct or 1.0, tol.yaw_deg or 1.0),
+        length_mm=carrier.length_mm,
+        pockets=np.array([(r.y_min_mm, r.y_max_mm, r.z_min_mm, r.z_max_mm) for r in carrier.pockets],
+                         dtype=float).reshape(-1, 4),
+        pocket_names=tuple(r.name for r in carrier.pockets),
+        solid_boxes=np.array([(*p.min_mm, *p.max_mm) for p in carrier.parts if p.kind != "mesh"],
+                             dtype=float).reshape(-1, 6),
     )
     if len(_CACHE) > 64:
         _CACHE.clear()

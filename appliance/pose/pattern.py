@@ -9,7 +9,12 @@ the catalogue) is sampled at a small lattice of face points, placed by the pose,
 there is compared with where the face should be: in front is something hiding it, behind is
 a hole where the catalogue has wood or steel. A band just above the top edge is sampled the
 same way: a face that goes on upward there belongs to a taller carrier (or carries a flush
-load), which matters when one side edge is hidden and the width cannot tell.
+load), which matters when one side edge is hidden and the width cannot tell. The fork pockets
+are the converse: depth on the face plane inside a pocket is solid material where the type has
+an opening (a Euro pallet's middle block inside the pocket of a wider industrial pallet placed
+by its one visible edge). A pocket point is judged only where the carrier leaves its ray open
+well behind the face: near and from above, the ray through a pocket's lower part meets the
+floor just behind the face.
 """
 
 from __future__ import annotations
@@ -27,6 +32,13 @@ from appliance.pose.face import FaceModel
 _NY, _NZ, _INSET = 5, 3, 0.1
 # band above the top edge: across the middle 80 % of the width, this far above the top (mm)
 _NY_BAND, _NZ_BAND, _BAND_MM = 9, 2, (15.0, 40.0)
+# pocket lattices keep this many pixels from the pocket's border: stereo fattens the solid
+# parts around it by up to 3 px
+_POCKET_MARGIN_PX = 4.0
+# a pocket point is judged only where nothing the carrier or the floor puts on its ray lies
+# within this many on-face distances behind the face
+_OPEN_DEPTH_FACTOR = 3.0
+_FAR = 1e9
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,3 +122,58 @@ def above_top(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: 
                                          min_depth_mm, max_depth_mm)
     n_hidden = int(hidden.sum())
     return RegionSupport("above the top edge", int(has.sum()) - n_hidden, int(behind.sum()), n_hidden)
+
+
+def pocket_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
+                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
+    """Per fork pocket: of its lattice points that the carrier leaves open deep enough behind the
+    face, how many the depth puts behind the face (open, as it should be), and ``seen - behind`` on
+    it (``on_face_share``: solid where the catalogue has the pocket)."""
+    if fm.pockets.shape[0] == 0:
+        return []
+    m2c = model_to_camera(pose, camera_from_vehicle)
+    pts = _pocket_lattice(fm.pockets, _POCKET_MARGIN_PX * max(float(m2c.t[2]), 1.0) / frame.intrinsics.fx)
+    deep = _open_depth_mm(fm, pts, m2c) >= _OPEN_DEPTH_FACTOR * on_face_mm
+    has, behind, hidden = _depth_against(frame, pts, pose, camera_from_vehicle, on_face_mm, min_depth_mm,
+                                         max_depth_mm)
+    has, behind, hidden = has & deep, behind & deep, hidden & deep
+    k = len(fm.pocket_names)
+    n_has, n_behind, n_hidden = (a.reshape(k, -1).sum(axis=1).tolist() for a in (has, behind, hidden))
+    return [RegionSupport(name, n_has[i] - n_hidden[i], n_behind[i], n_hidden[i])
+            for i, name in enumerate(fm.pocket_names)]
+
+
+def _pocket_lattice(p: np.ndarray, margin_mm: float) -> np.ndarray:
+    """(K * NY * NZ, 3) model points of every pocket's lattice, pocket by pocket, at least ``margin_mm``
+    (and 10 % of the pocket's size) inside it; a pocket too small for that gets its centre only."""
+    size = np.stack([p[:, 1] - p[:, 0], p[:, 3] - p[:, 2]], axis=1)
+    inset = np.minimum(np.maximum(_INSET * size, margin_mm), 0.5 * size)
+    f_y, f_z = (np.arange(_NY) + 0.5) / _NY, (np.arange(_NZ) + 0.5) / _NZ
+    y = (p[:, 0] + inset[:, 0])[:, None] + (size[:, 0] - 2 * inset[:, 0])[:, None] * f_y[None, :]
+    z = (p[:, 2] + inset[:, 1])[:, None] + (size[:, 1] - 2 * inset[:, 1])[:, None] * f_z[None, :]
+    yy = np.repeat(y[:, None, :], _NZ, axis=1).reshape(len(p), -1)
+    zz = np.repeat(z[:, :, None], _NY, axis=2).reshape(len(p), -1)
+    return np.stack([np.zeros_like(yy), yy, zz], axis=-1).reshape(-1, 3)
+
+
+def _open_depth_mm(fm: FaceModel, pts: np.ndarray, m2c: RigidTransform) -> np.ndarray:
+    """Camera depth between each face point and the first thing its ray from the camera may meet
+    behind it: a solid part of the carrier, the floor, a load on top, or the end of the carrier's
+    box, beyond which anything may stand."""
+    centre = -m2c.R.T @ m2c.t                          # camera centre in the model frame
+    ray = pts - centre                                 # reaches the face point at s = 1
+    ray = np.where(np.abs(ray) < 1e-9, 1e-9, ray)
+    hw, h, L = fm.width_mm / 2.0, fm.height_mm, fm.length_mm
+    top = max(h, float(fm.solid_boxes[:, 5].max())) if fm.solid_boxes.size else h
+    boxes = np.concatenate([fm.solid_boxes.reshape(-1, 6),
+                            [[0.0, -hw, h, L, hw, _FAR],                   # a load on top
+                             [-_FAR, -_FAR, -_FAR, _FAR, _FAR, 0.0]]])     # the floor
+    t1 = (boxes[:, None, :3] - centre) / ray[None]     # (boxes, points, axes) slab parameters
+    t2 = (boxes[:, None, 3:] - centre) / ray[None]
+    near = np.minimum(t1, t2).max(axis=2)
+    far = np.maximum(t1, t2).min(axis=2)
+    entry = np.where((near <= far) & (far > 1.0), np.maximum(near, 1.0), np.inf).min(axis=0)
+    e1 = (np.array([0.0, -hw, 0.0]) - centre) / ray    # leaving the carrier's own box
+    e2 = (np.array([L, hw, top]) - centre) / ray
+    s = np.minimum(entry, np.maximum(e1, e2).min(axis=1))
+    return (s - 1.0) * (pts @ m2c.R[2] + m2c.t[2])

@@ -184,9 +184,16 @@ class ValiditySettings(_Settings):
                                      "face continuing upward is a taller carrier's front (a mesh box's base, 190 mm, "
                                      "under a 144 mm pallet request) as often as a flush load. Tuning splits: wrong "
                                      "types 1.0, correct one-edge poses above 0.8 in 6 of 172 (0..1).")
+    max_pocket_solid_share: float = Field(
+        0.25, gt=0, le=1, description="Largest share of a fork pocket's sample points (placed by the pose, kept 4 px "
+                                      "inside it, where the carrier and the floor leave the ray open well behind the "
+                                      "face) whose depth lies on the face plane: solid material in a pocket is "
+                                      "another carrier type (a Euro pallet's middle block in the pocket of an "
+                                      "industrial pallet placed by one edge) or a blocked pocket (0..1; needs "
+                                      "pose.pattern_check). Correct valid poses of a tuning split: 0 in 908 pockets.")
     min_region_points: int = Field(
-        5, ge=1, le=15, description="A reference region is judged only when at least this many of its 15 sample "
-                                    "points have depth and are not hidden by something nearer.")
+        5, ge=1, le=15, description="A reference region or fork pocket is judged only when at least this many of its 15 "
+                                    "sample points have depth and are not hidden by something nearer.")
     max_occluded_share: float = Field(
         0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     min_edge_row_share: float = Field(

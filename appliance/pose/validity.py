@@ -190,6 +190,13 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
                                  f"points (> {v.max_region_behind_share:.0%}); another carrier type?")
             break
 
+    for r in est.pockets:
+        if r.seen >= v.min_region_points and r.on_face_share > v.max_pocket_solid_share:
+            fail("face_pockets", f"fork pocket {r.name}: depth on the face plane at {r.seen - r.behind} of {r.seen} "
+                                 f"points (> {v.max_pocket_solid_share:.0%}); another carrier type, or the pocket "
+                                 f"is blocked?")
+            break
+
     # Independent estimates must agree.
     k = v.disagreement_sigmas
     if est.pnp is not None:

@@ -92,3 +92,39 @@ def test_a_face_that_continues_above_its_top_refuses_only_a_one_edge_pose(euro, 
     assert verdict.failed == ("face_top",), verdict.detail
     assert judge(replace(one_edge, above_top=RegionSupport("above the top edge", 16, 14, 0)), lm,
                  s.request.expected, settings, Envelope()).code is ResultCode.OK
+
+
+def test_in_its_pockets_an_industrial_pallet_placed_on_a_euro_pallet_finds_the_middle_block(catalogue):
+    # a Euro pallet whose right side is hidden, answered as the 200 mm wider industrial pallet by its
+    # left edge: that pose puts the industrial pallet's left pocket over the Euro pallet's middle block
+    from scene import Placed, Scene, render
+
+    from appliance.pose.pattern import pocket_support
+
+    euro, industrial = catalogue.get("euro_pallet"), catalogue.get("industrial_pallet")
+    true = Pose(1400.0, 0.0, 3.0)
+    frame, T = render(Scene([Placed(euro, true)], seed=4))
+    cam = T.inverse()
+    right = {r.name: r for r in pocket_support(frame, face_model(euro), true, cam, 25.0, 200.0, 10000.0)}
+    assert all(r.seen >= 10 and r.on_face_share == 0.0 for r in right.values()), right
+    # the industrial face's left edge on the Euro pallet's: its centre 100 mm to the right
+    c, s = np.cos(np.radians(true.yaw_deg)), np.sin(np.radians(true.yaw_deg))
+    wrong = Pose(true.depth_mm + 100.0 * s, true.offset_mm - 100.0 * c, true.yaw_deg)
+    got = {r.name: r for r in pocket_support(frame, face_model(industrial), wrong, cam, 25.0, 200.0, 10000.0)}
+    assert got["pocket_left"].seen >= 10 and got["pocket_left"].on_face_share > 0.3, got
+
+
+def test_a_pocket_with_depth_on_the_face_refuses(euro, traced):
+    s, _ = euro
+    tr, lm, settings = traced
+    est = tr.estimate
+    assert tr.result.valid and [r.name for r in est.pockets] == ["pocket_left", "pocket_right"], est.pockets
+    for solid, valid in ((2, True), (6, False)):
+        pockets = [RegionSupport("pocket_left", 15, 15 - solid, 0), est.pockets[1]]
+        verdict = judge(replace(est, pockets=pockets), lm, s.request.expected, settings, Envelope())
+        assert (verdict.code is ResultCode.OK) is valid, verdict.detail
+        if not valid:
+            assert verdict.failed == ("face_pockets",) and "pocket_left" in verdict.detail
+    # a pocket hidden by something nearer is not judged
+    hidden = [RegionSupport("pocket_left", 3, 0, 12), est.pockets[1]]
+    assert judge(replace(est, pockets=hidden), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
