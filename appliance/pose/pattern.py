@@ -80,10 +80,12 @@ def _top_band(fm: FaceModel) -> np.ndarray:
 
 
 def _depth_against(frame: RGBDFrame, model_pts: np.ndarray, pose: Pose, camera_from_vehicle: RigidTransform,
-                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float
+                   on_face_mm: float, min_depth_mm: float, max_depth_mm: float, m2c: RigidTransform | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per model point: has depth, depth behind the face point, depth in front of it (bool arrays)."""
-    m2c = model_to_camera(pose, camera_from_vehicle)
+    """Per model point: has depth, depth behind the face point, depth in front of it (bool arrays).
+    ``m2c``: ``model_to_camera(pose, camera_from_vehicle)`` where the caller has it already."""
+    if m2c is None:
+        m2c = model_to_camera(pose, camera_from_vehicle)
     pts = model_pts @ m2c.R.T + m2c.t
     z = pts[:, 2]
     k = frame.intrinsics
@@ -126,54 +128,76 @@ def above_top(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: 
 
 def pocket_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehicle: RigidTransform,
                    on_face_mm: float, min_depth_mm: float, max_depth_mm: float) -> list[RegionSupport]:
-    """Per fork pocket: of its lattice points that the carrier leaves open deep enough behind the
-    face, how many the depth puts behind the face (open, as it should be), and ``seen - behind`` on
-    it (``on_face_share``: solid where the catalogue has the pocket)."""
+    """Per fork pocket: how many of its lattice points the depth puts behind the face (open, as it
+    should be) and ``seen - behind`` on it (``on_face_share``: solid where the catalogue has the
+    pocket). A point on the face plane where the carrier or the floor closes the ray within a few
+    inlier distances behind the face is no evidence either way and is not counted as seen (the ray
+    test runs on those points only: a correct pose has none or few)."""
     if fm.pockets.shape[0] == 0:
         return []
     m2c = model_to_camera(pose, camera_from_vehicle)
     pts = _pocket_lattice(fm.pockets, _POCKET_MARGIN_PX * max(float(m2c.t[2]), 1.0) / frame.intrinsics.fx)
-    deep = _open_depth_mm(fm, pts, m2c) >= _OPEN_DEPTH_FACTOR * on_face_mm
     has, behind, hidden = _depth_against(frame, pts, pose, camera_from_vehicle, on_face_mm, min_depth_mm,
-                                         max_depth_mm)
-    has, behind, hidden = has & deep, behind & deep, hidden & deep
+                                         max_depth_mm, m2c)
+    seen = has & ~hidden
+    on = seen & ~behind
+    if on.any():
+        shallow = _open_depth_mm(fm, pts[on], m2c) < _OPEN_DEPTH_FACTOR * on_face_mm
+        seen[np.flatnonzero(on)[shallow]] = False
     k = len(fm.pocket_names)
-    n_has, n_behind, n_hidden = (a.reshape(k, -1).sum(axis=1).tolist() for a in (has, behind, hidden))
-    return [RegionSupport(name, n_has[i] - n_hidden[i], n_behind[i], n_hidden[i])
-            for i, name in enumerate(fm.pocket_names)]
+    n_seen, n_behind, n_hidden = (a.reshape(k, -1).sum(axis=1).tolist() for a in (seen, behind, hidden))
+    return [RegionSupport(name, n_seen[i], n_behind[i], n_hidden[i]) for i, name in enumerate(fm.pocket_names)]
 
 
 def _pocket_lattice(p: np.ndarray, margin_mm: float) -> np.ndarray:
     """(K * NY * NZ, 3) model points of every pocket's lattice, pocket by pocket, at least ``margin_mm``
     (and 10 % of the pocket's size) inside it; a pocket too small for that gets its centre only."""
-    size = np.stack([p[:, 1] - p[:, 0], p[:, 3] - p[:, 2]], axis=1)
-    inset = np.minimum(np.maximum(_INSET * size, margin_mm), 0.5 * size)
-    f_y, f_z = (np.arange(_NY) + 0.5) / _NY, (np.arange(_NZ) + 0.5) / _NZ
-    y = (p[:, 0] + inset[:, 0])[:, None] + (size[:, 0] - 2 * inset[:, 0])[:, None] * f_y[None, :]
-    z = (p[:, 2] + inset[:, 1])[:, None] + (size[:, 1] - 2 * inset[:, 1])[:, None] * f_z[None, :]
-    yy = np.repeat(y[:, None, :], _NZ, axis=1).reshape(len(p), -1)
-    zz = np.repeat(z[:, :, None], _NY, axis=2).reshape(len(p), -1)
-    return np.stack([np.zeros_like(yy), yy, zz], axis=-1).reshape(-1, 3)
+    k = p.shape[0]
+    size_y, size_z = p[:, 1] - p[:, 0], p[:, 3] - p[:, 2]
+    in_y = np.minimum(np.maximum(_INSET * size_y, margin_mm), 0.5 * size_y)
+    in_z = np.minimum(np.maximum(_INSET * size_z, margin_mm), 0.5 * size_z)
+    out = np.zeros((k, _NZ, _NY, 3))
+    out[..., 1] = ((p[:, 0] + in_y)[:, None] + (size_y - 2 * in_y)[:, None] * _F_NY[None, :])[:, None, :]
+    out[..., 2] = ((p[:, 2] + in_z)[:, None] + (size_z - 2 * in_z)[:, None] * _F_NZ[None, :])[:, :, None]
+    return out.reshape(-1, 3)
 
 
-def _open_depth_mm(fm: FaceModel, pts: np.ndarray, m2c: RigidTransform) -> np.ndarray:
-    """Camera depth between each face point and the first thing its ray from the camera may meet
-    behind it: a solid part of the carrier, the floor, a load on top, or the end of the carrier's
-    box, beyond which anything may stand."""
-    centre = -m2c.R.T @ m2c.t                          # camera centre in the model frame
-    ray = pts - centre                                 # reaches the face point at s = 1
-    ray = np.where(np.abs(ray) < 1e-9, 1e-9, ray)
+_F_NY = (np.arange(_NY) + 0.5) / _NY
+_F_NZ = (np.arange(_NZ) + 0.5) / _NZ
+
+
+@lru_cache(maxsize=64)
+def _ray_obstacles(fm: FaceModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per axis (3, B, 1) lower and upper bounds of what a ray into the carrier may meet (its solid
+    parts, a load on top, the floor), and (3, 1) bounds of the carrier's own box."""
     hw, h, L = fm.width_mm / 2.0, fm.height_mm, fm.length_mm
     top = max(h, float(fm.solid_boxes[:, 5].max())) if fm.solid_boxes.size else h
     boxes = np.concatenate([fm.solid_boxes.reshape(-1, 6),
                             [[0.0, -hw, h, L, hw, _FAR],                   # a load on top
                              [-_FAR, -_FAR, -_FAR, _FAR, _FAR, 0.0]]])     # the floor
-    t1 = (boxes[:, None, :3] - centre) / ray[None]     # (boxes, points, axes) slab parameters
-    t2 = (boxes[:, None, 3:] - centre) / ray[None]
-    near = np.minimum(t1, t2).max(axis=2)
-    far = np.maximum(t1, t2).min(axis=2)
+    return (boxes[:, :3].T[:, :, None].copy(), boxes[:, 3:].T[:, :, None].copy(),
+            np.array([[0.0], [-hw], [0.0]]), np.array([[L], [hw], [top]]))
+
+
+def _open_depth_mm(fm: FaceModel, pts: np.ndarray, m2c: RigidTransform) -> np.ndarray:
+    """Camera depth between each face point and the first thing its ray from the camera may meet
+    behind it: a solid part of the carrier, the floor, a load on top, or the end of the carrier's
+    box, beyond which anything may stand. (Slab test, axis by axis on (boxes, points) arrays:
+    reductions over a length-3 axis cost more than the arithmetic.)"""
+    lo, hi, vol_lo, vol_hi = _ray_obstacles(fm)
+    centre = (-m2c.R.T @ m2c.t)[:, None]               # camera centre in the model frame, (3, 1)
+    ray = pts.T - centre                               # reaches the face point at s = 1, (3, N)
+    ray[np.abs(ray) < 1e-9] = 1e-9
+    inv = 1.0 / ray
+    near = far = None
+    for a in range(3):
+        t1 = (lo[a] - centre[a]) * inv[a]
+        t2 = (hi[a] - centre[a]) * inv[a]
+        lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
+        near = lo_t if near is None else np.maximum(near, lo_t)
+        far = hi_t if far is None else np.minimum(far, hi_t)
     entry = np.where((near <= far) & (far > 1.0), np.maximum(near, 1.0), np.inf).min(axis=0)
-    e1 = (np.array([0.0, -hw, 0.0]) - centre) / ray    # leaving the carrier's own box
-    e2 = (np.array([L, hw, top]) - centre) / ray
-    s = np.minimum(entry, np.maximum(e1, e2).min(axis=1))
+    e = np.maximum((vol_lo - centre) * inv, (vol_hi - centre) * inv)   # leaving the carrier's own box
+    leave = np.minimum(np.minimum(e[0], e[1]), e[2])
+    s = np.minimum(entry, leave)
     return (s - 1.0) * (pts @ m2c.R[2] + m2c.t[2])
