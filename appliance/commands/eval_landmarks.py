@@ -30,7 +30,7 @@ from appliance.dataset import DatasetReader
 from appliance.domain import Pose
 from appliance.errors import ApplianceError
 from appliance.landmarks import metrics as M
-from appliance.landmarks.model_card import threads_label, write_card
+from appliance.landmarks.model_card import threads_label, within_by_perturbation_text, write_card
 from appliance.pose.completion import place_unsure_corners
 from appliance.pose.estimator import PoseEstimator
 from appliance.pose.settings import PoseSettings
@@ -138,6 +138,7 @@ def evaluate(args: argparse.Namespace) -> dict:
             "groups": {g: tab.stats(g) for g in tab.groups()},
             "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
             "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
+            "within_2cm_by_perturbation": _within_by_perturbation(tab),
             "detect_ms_in_eval": M.summary(np.array(times[name])),
             "mean_passes": float(np.mean(passes[name])),
         }
@@ -148,6 +149,7 @@ def evaluate(args: argparse.Namespace) -> dict:
             "groups": {g: tab.stats(g) for g in tab.groups()},
             "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
             "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
+            "within_2cm_by_perturbation": _within_by_perturbation(tab),
             "frames_placed": placing.frames_placed, "corners_placed": placing.corners_placed,
             "frames_sure_half": placing.frames_sure_half, "frames_unsure": placing.frames_unsure, "pose_ms": M.summary(np.array(placing.ms)),
         }
@@ -165,6 +167,11 @@ def evaluate(args: argparse.Namespace) -> dict:
     result["detector"] = {"max_passes": args.max_passes, "refine_passes": args.refine_passes}
     result["command"] = "carrier-appliance " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["eval-landmarks"] else ""
     return result
+
+
+def _within_by_perturbation(tab: M.ErrorTable) -> dict[str, float]:
+    """Share of landmarks within 2 cm per perturbation class, smallest class first."""
+    return {g: tab.within(g, TARGET_WITHIN_MM) for g in M.perturbation_order(tab.groups())}
 
 
 class PlacedCorners:
@@ -283,6 +290,8 @@ def print_report(result: dict, out=None) -> None:
               f"{100 * m['within_2cm_all']:.2f} %\n")
         else:
             w(f"  landmarks within 2 cm: {100 * m['within_2cm_all']:.2f} % (no request inside the envelope)\n")
+        if m.get("within_2cm_by_perturbation"):
+            w(f"  within 2 cm per perturbation class: {within_by_perturbation_text(m['within_2cm_by_perturbation'])}\n")
         src = f"--bench, {t['frames']} frames x {t['repeats']}" if "bench_ms" in m else "during the evaluation"
         w(f"  detect() incl. preprocessing, batch 1, {threads_label(result['machine']['threads'])} ({src}): mean "
           f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "
@@ -303,6 +312,8 @@ def _print_placed(w, p: dict) -> None:
       f"within 2 cm, whole envelope {100 * p['within_2cm_envelope']:.2f} % "
       f"(target: {'met' if p['within_2cm_envelope'] >= TARGET_WITHIN_SHARE else 'NOT met'}), "
       f"all frames {100 * p['within_2cm_all']:.2f} %\n")
+    if p.get("within_2cm_by_perturbation"):
+        w(f"    within 2 cm per perturbation class: {within_by_perturbation_text(p['within_2cm_by_perturbation'])}\n")
     t = p["pose_ms"]
     if t["n"]:
         w(f"    pose estimate and placement on those frames: mean {t['mean']:.2f} ms, p95 {t['p95']:.2f} "

@@ -76,8 +76,17 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
                   "|---|---|---|---|---|---|---|---|"]
         lines += [_row(g, placed["groups"][g]) for g in order if g in placed["groups"]]
         lines += ["", f"- mean error {pa['cm']['mean']:.3f} cm / {pa['px']['mean']:.3f} px; landmarks within 2 cm over "
-                  f"the whole envelope: {100 * placed['within_2cm_envelope']:.2f} %", ""]
+                  f"the whole envelope: {100 * placed['within_2cm_envelope']:.2f} %"]
+        if placed.get("within_2cm_by_perturbation"):
+            lines.append("- within 2 cm per perturbation class: "
+                         + within_by_perturbation_text(placed["within_2cm_by_perturbation"]))
+        lines.append("")
     return lines
+
+
+def within_by_perturbation_text(by_class: dict[str, float]) -> str:
+    """``{"perturbation ≤ ±5 cm / ±2.5°": 0.99, ...}`` as one line of per-class shares."""
+    return ", ".join(f"{g.removeprefix('perturbation ')} {100 * v:.2f} %" for g, v in by_class.items())
 
 
 def threads_label(n: int) -> str:

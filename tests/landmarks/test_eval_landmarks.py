@@ -56,6 +56,9 @@ def test_eval_landmarks_prints_both_models_and_writes_the_card(tiny_model, tiny_
     assert placed["frames_placed"] <= placed["frames_unsure"] <= 4
     assert placed["corners_placed"] <= 2 * placed["frames_placed"]
     assert 0 <= placed["frames_sure_half"] <= placed["frames_placed"] and "sure half" in out
+    by_class = placed["within_2cm_by_perturbation"]
+    assert by_class and all(g.startswith("perturbation ") and 0 <= v <= 1 for g, v in by_class.items())
+    assert "within 2 cm per perturbation class" in out
     assert "study regression" in doc["models"] and "placed" not in doc["models"]["study regression"]
     text = card.read_text()
     assert tiny_model[0]["sha256"] in text and "| all | 16 |" in text
