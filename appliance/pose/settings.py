@@ -86,9 +86,10 @@ class PoseSettings(_Settings):
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
     pattern_check: bool = Field(
-        True, description="Sample the depth at the catalogue's reference regions placed by the pose, for "
-                          "validity's face_pattern check (a carrier of another type whose hidden side the "
-                          "one-edge pose cannot see).")
+        True, description="Sample the depth at the catalogue's reference regions, a band above the top edge and "
+                          "the fork pockets, placed by the pose, for validity's face_pattern, face_top and "
+                          "face_pockets checks (a carrier of another type whose hidden side the one-edge pose "
+                          "cannot see).")
     place_unsure_below: float = Field(
         0.6, ge=0, le=1, description="Corners with a detector confidence below this (hidden, occluded) are placed "
                                      "from the pose and the catalogue's face rectangle in the reported landmarks "
