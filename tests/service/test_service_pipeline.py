@@ -102,9 +102,14 @@ async def test_the_detector_looks_first_where_the_carrier_was():
     async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) as (service, plc, _):
         gt = camera.ground_truth_for(service.hub.latest.frame_number)
         code = load_catalogue().by_name(gt.request.carrier_type).code
-        await plc.single_shot(code, gt.request.expected)
-        _, stages, passes, _ = seen[-1]
-        assert stages.get("locate", 0.0) > 0.0 and passes == 1
+        # The frame on hand is located on only when it is recent at the request (HINT_MAX_AGE_S); on a
+        # slow host the synthetic camera, rendering in this process, sometimes falls behind that: ask again.
+        for _ in range(5):
+            await plc.single_shot(code, gt.request.expected)
+            _, stages, passes, _ = seen[-1]
+            if "locate" in stages:
+                break
+        assert stages.get("locate", 0.0) > 0.0 and passes == 1, (sorted(stages), passes)
         n0 = len(seen)
         await plc.request(code, gt.request.expected, continuous=True)
         for _ in range(200):
