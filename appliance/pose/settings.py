@@ -191,7 +191,7 @@ class ValiditySettings(_Settings):
                                       "face) whose depth lies on the face plane: solid material in a pocket is "
                                       "another carrier type (a Euro pallet's middle block in the pocket of an "
                                       "industrial pallet placed by one edge) or a blocked pocket (0..1; needs "
-                                      "pose.pattern_check). Correct valid poses of a tuning split: 0 in 908 pockets.")
+                                      "pose.pattern_check). Correct valid poses of a tuning split: 0 in 920 pockets.")
     min_region_points: int = Field(
         5, ge=1, le=15, description="A reference region or fork pocket is judged only when at least this many of its 15 "
                                     "sample points have depth and are not hidden by something nearer.")
