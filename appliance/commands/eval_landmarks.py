@@ -151,7 +151,8 @@ def evaluate(args: argparse.Namespace) -> dict:
             "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),
             "within_2cm_by_perturbation": _within_by_perturbation(tab),
             "frames_placed": placing.frames_placed, "corners_placed": placing.corners_placed,
-            "frames_sure_half": placing.frames_sure_half, "frames_unsure": placing.frames_unsure, "pose_ms": M.summary(np.array(placing.ms)),
+            "frames_sure_half": placing.frames_sure_half, "frames_unsure": placing.frames_unsure,
+            "pose_ms": M.summary(np.array(placing.ms)),
         }
     if bench_samples:
         # one session alive at a time: idle worker threads of another session must not share the cores
@@ -291,7 +292,8 @@ def print_report(result: dict, out=None) -> None:
         else:
             w(f"  landmarks within 2 cm: {100 * m['within_2cm_all']:.2f} % (no request inside the envelope)\n")
         if m.get("within_2cm_by_perturbation"):
-            w(f"  within 2 cm per perturbation class: {within_by_perturbation_text(m['within_2cm_by_perturbation'])}\n")
+            by_class = within_by_perturbation_text(m["within_2cm_by_perturbation"])
+            w(f"  within 2 cm per perturbation class: {by_class}\n")
         src = f"--bench, {t['frames']} frames x {t['repeats']}" if "bench_ms" in m else "during the evaluation"
         w(f"  detect() incl. preprocessing, batch 1, {threads_label(result['machine']['threads'])} ({src}): mean "
           f"{t['mean']:.2f} ms, median {t['median']:.2f}, p95 {t['p95']:.2f} (target <= {TARGET_MS} ms: "

@@ -201,7 +201,8 @@ class PoseEstimator:
             c2v = vehicle_from_camera.inverse()
             est.pattern = region_support(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
             est.above_top = above_top(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
-            est.pockets = pocket_support(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
+            est.pockets = pocket_support(frame, fm, est.pose, c2v, inlier, s.min_valid_depth_mm,
+                                         s.max_valid_depth_mm)
         s_left = est.left.s_mm if good_l else fused.centre_s + fm.width_mm / 2
         s_right = est.right.s_mm if good_r else fused.centre_s - fm.width_mm / 2
         est.neighbours = find_neighbours(frame, view, fm, normal, rho, s_left, s_right, mm_px,

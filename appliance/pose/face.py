@@ -38,7 +38,8 @@ class FaceModel:
     length_mm: float = 0.0
     pockets: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # (K, 4) like ``regions``
     pocket_names: tuple[str, ...] = ()
-    solid_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # (P, 6) min xyz, max xyz of non-mesh parts
+    # (P, 6) min xyz, max xyz of the non-mesh parts: what a ray into the carrier may meet
+    solid_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
     def corners_yz(self) -> np.ndarray:
         """(4, 2) face coordinates of TL, TR, BR, BL."""

@@ -30,6 +30,7 @@ from appliance.pose.face import FaceModel
 
 # lattice per region: across (y) x up (z), inside the inner 80 % of the region
 _NY, _NZ, _INSET = 5, 3, 0.1
+_F_NY, _F_NZ = (np.arange(_NY) + 0.5) / _NY, (np.arange(_NZ) + 0.5) / _NZ
 # band above the top edge: across the middle 80 % of the width, this far above the top (mm)
 _NY_BAND, _NZ_BAND, _BAND_MM = 9, 2, (15.0, 40.0)
 # pocket lattices keep this many pixels from the pocket's border: stereo fattens the solid
@@ -60,14 +61,21 @@ class RegionSupport:
 @lru_cache(maxsize=64)
 def _lattice(fm: FaceModel) -> np.ndarray:
     """(R * NY * NZ, 3) model points (x = 0, y, z) of every reference region's lattice, region by region."""
-    r = fm.regions
-    fy = _INSET + (1 - 2 * _INSET) * (np.arange(_NY) + 0.5) / _NY
-    fz = _INSET + (1 - 2 * _INSET) * (np.arange(_NZ) + 0.5) / _NZ
-    y = r[:, 0, None] + (r[:, 1] - r[:, 0])[:, None] * fy[None, :]          # (R, NY)
-    z = r[:, 2, None] + (r[:, 3] - r[:, 2])[:, None] * fz[None, :]          # (R, NZ)
-    yy = np.repeat(y[:, None, :], _NZ, axis=1).reshape(len(r), -1)
-    zz = np.repeat(z[:, :, None], _NY, axis=2).reshape(len(r), -1)
-    return np.stack([np.zeros_like(yy), yy, zz], axis=-1).reshape(-1, 3)
+    return _rect_lattice(fm.regions, 0.0)
+
+
+def _rect_lattice(rects: np.ndarray, margin_mm: float) -> np.ndarray:
+    """(K * NZ * NY, 3) model points of a lattice across every face rectangle (y_min, y_max, z_min,
+    z_max), rectangle by rectangle, at least ``margin_mm`` and 10 % of its size inside it; a rectangle
+    too small for the margin gets its centre line only."""
+    k = rects.shape[0]
+    size_y, size_z = rects[:, 1] - rects[:, 0], rects[:, 3] - rects[:, 2]
+    in_y = np.minimum(np.maximum(_INSET * size_y, margin_mm), 0.5 * size_y)
+    in_z = np.minimum(np.maximum(_INSET * size_z, margin_mm), 0.5 * size_z)
+    out = np.zeros((k, _NZ, _NY, 3))
+    out[..., 1] = ((rects[:, 0] + in_y)[:, None] + (size_y - 2 * in_y)[:, None] * _F_NY[None, :])[:, None, :]
+    out[..., 2] = ((rects[:, 2] + in_z)[:, None] + (size_z - 2 * in_z)[:, None] * _F_NZ[None, :])[:, :, None]
+    return out.reshape(-1, 3)
 
 
 @lru_cache(maxsize=64)
@@ -136,7 +144,7 @@ def pocket_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehi
     if fm.pockets.shape[0] == 0:
         return []
     m2c = model_to_camera(pose, camera_from_vehicle)
-    pts = _pocket_lattice(fm.pockets, _POCKET_MARGIN_PX * max(float(m2c.t[2]), 1.0) / frame.intrinsics.fx)
+    pts = _rect_lattice(fm.pockets, _POCKET_MARGIN_PX * max(float(m2c.t[2]), 1.0) / frame.intrinsics.fx)
     has, behind, hidden = _depth_against(frame, pts, pose, camera_from_vehicle, on_face_mm, min_depth_mm,
                                          max_depth_mm, m2c)
     seen = has & ~hidden
@@ -147,23 +155,6 @@ def pocket_support(frame: RGBDFrame, fm: FaceModel, pose: Pose, camera_from_vehi
     k = len(fm.pocket_names)
     n_seen, n_behind, n_hidden = (a.reshape(k, -1).sum(axis=1).tolist() for a in (seen, behind, hidden))
     return [RegionSupport(name, n_seen[i], n_behind[i], n_hidden[i]) for i, name in enumerate(fm.pocket_names)]
-
-
-def _pocket_lattice(p: np.ndarray, margin_mm: float) -> np.ndarray:
-    """(K * NY * NZ, 3) model points of every pocket's lattice, pocket by pocket, at least ``margin_mm``
-    (and 10 % of the pocket's size) inside it; a pocket too small for that gets its centre only."""
-    k = p.shape[0]
-    size_y, size_z = p[:, 1] - p[:, 0], p[:, 3] - p[:, 2]
-    in_y = np.minimum(np.maximum(_INSET * size_y, margin_mm), 0.5 * size_y)
-    in_z = np.minimum(np.maximum(_INSET * size_z, margin_mm), 0.5 * size_z)
-    out = np.zeros((k, _NZ, _NY, 3))
-    out[..., 1] = ((p[:, 0] + in_y)[:, None] + (size_y - 2 * in_y)[:, None] * _F_NY[None, :])[:, None, :]
-    out[..., 2] = ((p[:, 2] + in_z)[:, None] + (size_z - 2 * in_z)[:, None] * _F_NZ[None, :])[:, :, None]
-    return out.reshape(-1, 3)
-
-
-_F_NY = (np.arange(_NY) + 0.5) / _NY
-_F_NZ = (np.arange(_NZ) + 0.5) / _NZ
 
 
 @lru_cache(maxsize=64)
