@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from appliance.domain import DetectionResult, Pose, ResultCode
@@ -155,7 +155,8 @@ class Model:
         self._reference(self.plc)
         self.apply(self.hs.on_request(self.plc, self.t))
 
-    def advance(self, dt: float) -> None:
+    def pass_time(self, dt: float) -> None:
+        """Let dt pass, ticking at every deadline on the way, as the exchange's loop does."""
         target = self.t + dt
         while self.hs.next_deadline() <= target:
             self.t = max(self.t, self.hs.next_deadline())
@@ -164,6 +165,9 @@ class Model:
             assert self.last.heartbeat != before or self.t < self.hs.next_deadline()
             self.check_liveness()
         self.t = target
+
+    def advance(self, dt: float) -> None:
+        self.pass_time(dt)
         self.apply(self.hs.on_tick(self.t))
         self.check_liveness()
 
@@ -181,7 +185,9 @@ class Model:
 
     def step(self, ev: tuple) -> None:
         kind = ev[0]
-        self.t += 0.0005
+        # Every action takes a little time; a deadline inside it is ticked first (the
+        # handshake's contract: on_tick at next_deadline() at the latest).
+        self.pass_time(0.0005)
         if kind == "new":
             _, id_kind, cont, pose_kind, ctype = ev
             if id_kind == "next":
@@ -249,6 +255,9 @@ class Model:
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(events, min_size=1, max_size=60))
+# Once found: the half millisecond an action takes crossed a continuous detection's deadline.
+@example([("new", "next", True, "good", 1), ("hb",), ("time", 0.45), ("time", 0.45),
+          ("time", 0.09765625), ("hb",)])
 def test_random_plc_behaviour_keeps_every_rule(script):
     m = Model()
     for ev in script:
