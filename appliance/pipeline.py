@@ -154,7 +154,7 @@ class Pipeline:
         if ps.place_unsure_below <= 0:
             return landmarks
         placed = place_unsure_corners(self.estimator, est, frame, landmarks, carrier, T, expected, self.envelope,
-                                      ps.place_unsure_below, ps.place_max_residual_px)
+                                      ps.place_unsure_below, ps.place_max_residual_px, ps.place_envelope_factor)
         return landmarks if placed is None else placed.landmarks
 
     def _paper(self, frame: RGBDFrame, carrier, landmarks: Landmarks, T: RigidTransform,

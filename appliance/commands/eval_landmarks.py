@@ -196,7 +196,7 @@ class PlacedCorners:
         est = self.estimator.estimate(sample.frame, lm, carrier, sample.vehicle_from_camera)
         placed = place_unsure_corners(self.estimator, est, sample.frame, lm, carrier, sample.vehicle_from_camera,
                                       sample.request.expected, self.envelope, s.place_unsure_below,
-                                      s.place_max_residual_px)
+                                      s.place_max_residual_px, s.place_envelope_factor)
         self.ms.append((time.perf_counter() - t) * 1000.0)
         if placed is None:
             return lm

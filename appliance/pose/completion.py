@@ -27,7 +27,7 @@ from appliance.catalogue import CarrierType
 from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import CameraIntrinsics, RigidTransform, project_landmarks
 from appliance.pose.estimator import PoseEstimate, PoseEstimator
-from appliance.pose.validity import EnvelopeLike, within_envelope
+from appliance.pose.validity import Envelope, EnvelopeLike, within_envelope
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,13 +39,17 @@ class Completion:
 
 def place_unsure_corners(estimator: PoseEstimator, est: PoseEstimate, frame: RGBDFrame, landmarks: Landmarks,
                          carrier: CarrierType, vehicle_from_camera: RigidTransform, expected: Pose,
-                         envelope: EnvelopeLike, unsure_below: float, max_residual_px: float) -> Completion | None:
+                         envelope: EnvelopeLike, unsure_below: float, max_residual_px: float,
+                         envelope_factor: float) -> Completion | None:
     """``complete_landmarks`` at the estimate's pose; where that fails and the unsure corners all lie
     on one side of the face (TL, BL left; TR, BR right), again at the pose ``estimator`` fits to the
-    sure half of the face. A pose outside the envelope around ``expected`` places nothing: sure
-    corners on one side do not pin the yaw, and a half face's plane may lie on the occluder.
-    None when neither pose places them."""
+    sure half of the face. A pose outside the envelope around ``expected``, widened by
+    ``envelope_factor``, places nothing: sure corners on one side do not pin the yaw, and a half
+    face's plane may lie on the occluder. The widening lets a carrier placed at the envelope's edge,
+    whose estimate strays a little beyond it, be placed too. None when neither pose places them."""
     args = (carrier, frame.intrinsics, vehicle_from_camera, unsure_below, max_residual_px)
+    envelope = Envelope(envelope.depth_mm * envelope_factor, envelope.offset_mm * envelope_factor,
+                        envelope.yaw_deg * envelope_factor)
     placed = complete_landmarks(landmarks, _inside(est.pose, expected, envelope), *args)
     if placed is not None:
         return placed

@@ -12,7 +12,10 @@ from appliance.geometry import pose_from_model_to_camera
 from appliance.pipeline import Pipeline
 from appliance.pose.completion import complete_landmarks, corners_to_place, place_unsure_corners
 from appliance.pose.estimator import PoseEstimator
+from appliance.pose.settings import PoseSettings
 from appliance.pose.validity import Envelope
+
+FACTOR = PoseSettings().place_envelope_factor
 
 
 @pytest.fixture(scope="module")
@@ -100,8 +103,20 @@ def test_unsure_corners_on_one_side_are_placed_at_the_pose_of_the_sure_half(cata
     # the plane of the whole quadrilateral leans onto the KLT: that pose misses the sure corners
     assert abs(est.pose.yaw_deg - 2.0) > 10.0
     assert complete_landmarks(lm, est.pose, eu, frame.intrinsics, T, 0.6, 4.0) is None
-    placed = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(), 0.6, 4.0)
+    placed = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(), 0.6, 4.0,
+                                  FACTOR)
     assert placed is not None and placed.sure_half and placed.landmarks.placed == (False, True, True, False)
+    assert np.linalg.norm(placed.landmarks.points - true_px, axis=1).max() < 1.0
+
+
+def test_a_carrier_just_beyond_the_envelope_edge_is_placed_too(catalogue):
+    # expected 11.5 degrees from the true yaw of 2: beyond the envelope's 10, inside its widening
+    eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1600.0, -400.0, 20.0))
+    est = PoseEstimator().estimate(frame, lm, eu, T)
+    expected = Pose(2000.0, 0.0, -9.5)
+    assert place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, expected, Envelope(), 0.6, 4.0, 1.0) is None
+    placed = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, expected, Envelope(), 0.6, 4.0, FACTOR)
+    assert placed is not None and placed.sure_half
     assert np.linalg.norm(placed.landmarks.points - true_px, axis=1).max() < 1.0
 
 
@@ -110,11 +125,11 @@ def test_a_sure_half_pose_outside_the_envelope_places_nothing(catalogue):
     eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1850.0, -300.0, 40.0))
     est = PoseEstimator().estimate(frame, lm, eu, T)
     half = PoseEstimator().estimate(frame, lm, eu, T, face_side=1)
-    assert abs(half.pose.yaw_deg) > 10.0
+    assert abs(half.pose.yaw_deg) > 10.0 * FACTOR
     assert place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(),
-                                0.6, 4.0) is None
+                                0.6, 4.0, FACTOR) is None
     # without the envelope the half face's pose would place them, since it fits the sure side, 10 px and more off
     wide = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0),
-                                Envelope(yaw_deg=90.0), 0.6, 4.0)
+                                Envelope(yaw_deg=90.0), 0.6, 4.0, FACTOR)
     assert wide is not None and wide.sure_half
     assert np.linalg.norm(wide.landmarks.points - true_px, axis=1).max() > 10.0
