@@ -146,6 +146,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         tab = placing.table
         result["models"]["model"]["placed"] = {
             "place_unsure_below": args.place_unsure_below, "max_residual_px": placing.settings.place_max_residual_px,
+            "envelope_factor": placing.settings.place_envelope_factor,
             "groups": {g: tab.stats(g) for g in tab.groups()},
             "within_2cm_envelope": tab.within(ENVELOPE_GROUP, TARGET_WITHIN_MM),
             "within_2cm_all": tab.within("all", TARGET_WITHIN_MM),

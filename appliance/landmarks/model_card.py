@@ -67,7 +67,8 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
         pa = placed["groups"]["all"]
         lines += [f"As the service reports them: corners of confidence below {placed['place_unsure_below']:g} placed "
                   "from the measured pose and the catalogue's face rectangle (appliance/pose/completion.py), where "
-                  f"that pose projects onto the sure corners within {placed['max_residual_px']:g} px (where the "
+                  f"that pose projects onto the sure corners within {placed['max_residual_px']:g} px and lies "
+                  f"within {placed.get('envelope_factor', 1.0):g} times the envelope of the expected pose (where the "
                   "unsure corners are all on one side and the first pose misses, the pose fitted to the sure half "
                   f"of the face): {placed['corners_placed']} corners in {placed['frames_placed']} of the "
                   f"{placed['frames_unsure']} frames with an unsure corner, {placed.get('frames_sure_half', 0)} of "
