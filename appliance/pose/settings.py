@@ -99,13 +99,13 @@ class PoseSettings(_Settings):
                                      "0.5-0.7 on a tuning split (seed 9101).")
     place_max_residual_px: float = Field(
         4.0, gt=0, le=100, description="Placing unsure corners needs the pose to project onto the other two "
-                                       "corners within this many pixels (and to lie inside the envelope); "
-                                       "otherwise the detector's corners stay.")
+                                       "corners within this many pixels (and to lie near the envelope, "
+                                       "place_envelope_factor); otherwise the detector's corners stay.")
     place_envelope_factor: float = Field(
-        1.5, ge=1, le=10, description="The pose that places unsure corners must lie "
-        "inside the placement envelope around the expected pose widened by this factor: a carrier at the "
-        "envelope's edge whose estimate strays a little beyond it is placed too, while a pose far off (a plane "
-        "fitted onto the occluder) places nothing.")
+        1.5, ge=1, le=10, description="The pose that places unsure corners must lie inside the placement "
+                                      "envelope around the expected pose widened by this factor: a carrier at "
+                                      "the envelope's edge whose estimate strays a little beyond it is placed "
+                                      "too, while a pose far off (a plane fitted onto the occluder) places nothing.")
 
     @model_validator(mode="after")
     def _depth_range(self) -> PoseSettings:
