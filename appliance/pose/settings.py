@@ -118,10 +118,12 @@ class ValiditySettings(_Settings):
     """Checks a pose must pass to be reported VALID; failing one gives LOW_CONFIDENCE or NO_CARRIER."""
 
     min_landmark_confidence: float = Field(
-        0.2, ge=0, le=1,
-        description="Every one of the four landmarks needs at least this confidence (0..1). Low: the pose rests on "
-                    "the depth plane and the side edges, and the 3D size, PnP and edge checks refuse wrong corners; "
-                    "a hidden corner alone should not refuse a frame (docs/commissioning.md, section 9).")
+        0.0, ge=0, le=1,
+        description="Every one of the four landmarks needs at least this confidence (0..1); 0: no such floor. The "
+                    "pose rests on the depth plane and the side edges, min_sure_corners asks for two corners the "
+                    "detector did see, and the 3D size, PnP and edge checks refuse wrong corners: a hidden corner "
+                    "alone is no evidence against the pose (0.2 before: 101 more correct valid poses, none wrong, "
+                    "on seven splits; docs/commissioning.md, section 9).")
     min_sure_corners: int = Field(
         2, ge=0, le=4,
         description="At least this many landmarks need a confidence of sure_corner_confidence: two corners bound "

@@ -12,7 +12,7 @@ from appliance.geometry import pose_from_model_to_camera
 from appliance.pipeline import Pipeline
 from appliance.pose.completion import complete_landmarks, corners_to_place, place_unsure_corners
 from appliance.pose.estimator import PoseEstimator
-from appliance.pose.settings import PoseSettings
+from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.pose.validity import Envelope
 
 FACTOR = PoseSettings().place_envelope_factor
@@ -70,9 +70,10 @@ def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalo
             return lm
 
     req = DetectionRequest(catalogue.get("euro_pallet").code, s.request.expected)
-    tr = Pipeline(catalogue, Fixed()).process_traced(s.frame, req, s.vehicle_from_camera)
+    floor = ValiditySettings(min_landmark_confidence=0.2)  # a site's confidence floor, to see what is judged
+    tr = Pipeline(catalogue, Fixed(), validity=floor).process_traced(s.frame, req, s.vehicle_from_camera)
     assert tr.detected is lm
-    # refused for the unsure corner: validity judges what the detector said
+    # refused for the unsure corner: validity judges what the detector said, not the placed corners
     assert tr.result.code is ResultCode.LOW_CONFIDENCE and "landmark_confidence" in tr.result.failed_checks
     reported = tr.result.landmarks
     assert reported.placed == (True, False, False, True), tr.result.detail
@@ -80,7 +81,7 @@ def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalo
     err = np.linalg.norm(reported.points - true_px, axis=1)
     assert err[[0, 3]].max() < 2.0  # from 12 px off to where the corners are
     off = Pipeline(catalogue, Fixed(), pose=Pipeline(catalogue, Fixed()).pose_settings.model_copy(
-        update={"place_unsure_below": 0.0})).process(s.frame, req, s.vehicle_from_camera)
+        update={"place_unsure_below": 0.0}), validity=floor).process(s.frame, req, s.vehicle_from_camera)
     assert off.landmarks is lm and off.code is tr.result.code
 
 

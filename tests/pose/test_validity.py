@@ -12,6 +12,7 @@ from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode, RGBD
 from appliance.geometry import pose_from_model_to_camera, project_landmarks
 from appliance.pipeline import Pipeline
 from appliance.pose.oracle import OracleLandmarkDetector, parse_oracle_spec
+from appliance.pose.settings import ValiditySettings
 
 
 def _pose(s):
@@ -93,19 +94,25 @@ class _FixedLandmarks:
         return self.landmarks
 
 
-def _with_confidence(catalogue, s, confidence):
+def _with_confidence(catalogue, s, confidence, validity: ValiditySettings | None = None):
     """The Euro pallet frame's result with its true corners at the given detector confidences."""
     det = _FixedLandmarks(Landmarks(np.asarray(s.landmarks_px, dtype=float), np.array(confidence, dtype=float)))
     ct = catalogue.get("euro_pallet")
-    return Pipeline(catalogue, det).process(s.frame, DetectionRequest(ct.code, s.request.expected),
-                                            s.vehicle_from_camera)
+    return Pipeline(catalogue, det, validity=validity).process(s.frame, DetectionRequest(ct.code, s.request.expected),
+                                                               s.vehicle_from_camera)
+
+
+def test_a_hidden_corner_alone_does_not_refuse_the_pose(catalogue, euro_frame):
+    # the pose rests on the depth plane and the side edges: a corner the detector could not see (occluded,
+    # dark) is no evidence against it, so by default no confidence floor applies
+    r = _with_confidence(catalogue, euro_frame, (0.95, 0.95, 0.02, 0.95))
+    assert r.valid, r.detail
 
 
 @pytest.mark.parametrize("weakest, valid", [(0.1, False), (0.3, True)])
-def test_one_unsure_corner_refuses_only_below_the_confidence_floor(catalogue, euro_frame, weakest, valid):
-    # the pose rests on the depth plane and the side edges: a corner the detector is unsure of (occluded,
-    # dark) costs nothing above validity.min_landmark_confidence (default 0.2), below it the frame is refused
-    r = _with_confidence(catalogue, euro_frame, (0.95, 0.95, weakest, 0.95))
+def test_a_site_set_confidence_floor_refuses_below_it(catalogue, euro_frame, weakest, valid):
+    r = _with_confidence(catalogue, euro_frame, (0.95, 0.95, weakest, 0.95),
+                         ValiditySettings(min_landmark_confidence=0.2))
     assert r.valid is valid, r.detail
     assert ("landmark_confidence" in r.failed_checks) is not valid
     if not valid:
