@@ -194,8 +194,11 @@ class PoseEstimator:
         est.regions, est.regions_used = _regions_estimate(reg, px, py, fused.centre_s, normal, rho, t, len(fm.region_names))
 
         if s.pnp_cross_check:
+            sure = self.validity.sure_corner_confidence
+            corner_sigma = [s.landmark_sigma_px if c >= sure else s.pnp_unsure_sigma_px
+                            for c in np.asarray(landmarks.confidence, dtype=float).ravel().tolist()]
             est.pnp = solve_floor_pnp(pts, fm.corners_model(), frame.intrinsics, vehicle_from_camera,
-                                      est.pose, s.landmark_sigma_px)
+                                      est.pose, s.landmark_sigma_px, corner_sigma_px=corner_sigma)
             est.pnp_failed = est.pnp is None
         if s.pattern_check:
             c2v = vehicle_from_camera.inverse()

@@ -85,6 +85,11 @@ class PoseSettings(_Settings):
                     "errors fall within 2 sigma on the synthetic D455 data (eval prints this check).")
     landmark_sigma_px: float = Field(
         2.0, gt=0, le=100, description="Assumed landmark noise for the PnP cross-check's uncertainty, pixels.")
+    pnp_unsure_sigma_px: float = Field(
+        20.0, gt=0, le=1000, description="Assumed noise of a corner the detector is unsure of (confidence below "
+                                         "validity.sure_corner_confidence) in the PnP cross-check, pixels: such "
+                                         "corners are 6-18 px off (median) on a tuning split, against 0.5-1.2 px "
+                                         "for the others, so they weigh little and widen the check's limits.")
     pattern_check: bool = Field(
         True, description="Sample the depth at the catalogue's reference regions, a band above the top edge and "
                           "the fork pockets, placed by the pose, for validity's face_pattern, face_top and "

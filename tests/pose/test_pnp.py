@@ -62,3 +62,22 @@ def test_corners_collapsed_to_one_pixel_give_none():
     same_point = np.tile([[640.0, 360.0]], (4, 1))
     assert solve_floor_pnp(same_point, face_landmarks_model(WIDTH, HEIGHT), D455, MOUNT.vehicle_from_camera(),
                            Pose(1500.0, 0.0, 0.0), 1.0) is None
+
+
+def test_a_corner_weighted_as_unsure_barely_moves_the_pose_and_widens_its_uncertainty():
+    # a hidden corner guessed 25 px off: as a sure corner it pulls the pose off, as an unsure one
+    # (its own, larger noise) the other three carry the pose and the uncertainty says so
+    true = Pose(1800.0, 40.0, 2.0)
+    model, T = face_landmarks_model(WIDTH, HEIGHT), MOUNT.vehicle_from_camera()
+    px = _corners(true)
+    px[2] += np.array([25.0, -10.0])
+    sure = solve_floor_pnp(px, model, D455, T, true, 2.0)
+    unsure = solve_floor_pnp(px, model, D455, T, true, 2.0, corner_sigma_px=[2.0, 2.0, 20.0, 2.0])
+    assert abs(sure.pose.yaw_deg - true.yaw_deg) > 1.0
+    assert abs(unsure.pose.yaw_deg - true.yaw_deg) < 0.3 * abs(sure.pose.yaw_deg - true.yaw_deg)
+    exact = solve_floor_pnp(_corners(true), model, D455, T, true, 2.0)
+    weighted = solve_floor_pnp(_corners(true), model, D455, T, true, 2.0, corner_sigma_px=[2.0, 2.0, 20.0, 2.0])
+    assert weighted.sigma.yaw_deg > exact.sigma.yaw_deg
+    # every corner at sigma_px is the unweighted solution
+    same = solve_floor_pnp(px, model, D455, T, true, 2.0, corner_sigma_px=[2.0] * 4)
+    assert same.pose == sure.pose and same.sigma == sure.sigma
