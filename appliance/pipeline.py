@@ -128,7 +128,8 @@ class Pipeline:
             if self.method == "paper":
                 return self._paper(frame, carrier, landmarks, T, stage, done)
             t = time.perf_counter()
-            est = self.estimator.estimate(frame, landmarks, carrier, T)
+            est = self.estimator.estimate(frame, landmarks, carrier, T,
+                                          window=self.estimator.search_window(request.expected, self.envelope))
             stage["pose"] = (time.perf_counter() - t) * 1000.0
             t = time.perf_counter()
             verdict = judge(est, landmarks, request.expected, self.validity, self.envelope)

@@ -194,7 +194,8 @@ class PlacedCorners:
             return lm
         self.frames_unsure += 1
         t = time.perf_counter()
-        est = self.estimator.estimate(sample.frame, lm, carrier, sample.vehicle_from_camera)
+        est = self.estimator.estimate(sample.frame, lm, carrier, sample.vehicle_from_camera,
+                                      window=self.estimator.search_window(sample.request.expected, self.envelope))
         placed = place_unsure_corners(self.estimator, est, sample.frame, lm, carrier, sample.vehicle_from_camera,
                                       sample.request.expected, self.envelope, s.place_unsure_below,
                                       s.place_max_residual_px, s.place_envelope_factor)

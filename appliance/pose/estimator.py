@@ -31,7 +31,7 @@ from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_mode
 from appliance.pose.fuse import Fused, fuse
 from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels
 from appliance.pose.pattern import RegionSupport, above_top, pocket_support, region_support
-from appliance.pose.plane import LineFit, evenly_spaced, fit_face_line
+from appliance.pose.plane import LineFit, LineWindow, evenly_spaced, fit_face_line
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.pose.stats import median
@@ -82,13 +82,25 @@ class PoseEstimator:
         for carrier in carriers:
             solid_levels(face_model(carrier))
 
+    def search_window(self, expected: Pose, envelope) -> LineWindow:
+        """Where the face line of a carrier within ``pose.plane_search_envelope_factor`` placement envelopes
+        (any object with depth_mm, offset_mm, yaw_deg) of ``expected`` can lie. Its depth is taken at the
+        expected lateral position, so a carrier offset sideways and turned moves it by offset x tan(yaw)."""
+        k = self.settings.plane_search_envelope_factor
+        half_yaw = min(k * envelope.yaw_deg, 80.0)
+        slope = math.tan(math.radians(min(abs(expected.yaw_deg) + half_yaw, 80.0)))
+        return LineWindow.around(expected.depth_mm, expected.offset_mm, expected.yaw_deg,
+                                 k * envelope.depth_mm + k * envelope.offset_mm * slope, half_yaw)
+
     def noise_mm(self, z_mm: float) -> float:
         return self.settings.depth_noise_at_1m_mm * (z_mm / 1000.0) ** 2
 
     def estimate(self, frame: RGBDFrame, landmarks: Landmarks, carrier: CarrierType,
-                 vehicle_from_camera: RigidTransform, *, face_side: int = 0) -> PoseEstimate:
+                 vehicle_from_camera: RigidTransform, *, face_side: int = 0,
+                 window: LineWindow | None = None) -> PoseEstimate:
         """``face_side`` +1 / -1: fit the plane to the left (model y > 0) / right half of the face only,
-        where the corners of the other side are unsure (hidden behind something nearer)."""
+        where the corners of the other side are unsure (hidden behind something nearer). ``window``
+        (``search_window``): where the face plane may lie; None searches every plane."""
         s = self.settings
         fm = face_model(carrier)
         est = PoseEstimate(face=fm)
@@ -148,11 +160,11 @@ class PoseEstimator:
         est.plane_noise_mm = self.noise_mm(z_med)
         inlier = max(s.plane_inlier_distance_mm, s.plane_inlier_sigmas * est.plane_noise_mm)
         line = fit_face_line(px, py, d, inlier_mm=inlier, pair_draws=self._pair_draws,
-                             clusters=_noise_clusters(ui, vi, s.depth_noise_correlation_px))
-        est.plane = line
+                             clusters=_noise_clusters(ui, vi, s.depth_noise_correlation_px), window=window)
         if line is None:
-            est.failure = "no face plane in the depth at the landmarks"
+            est.failure = "no face plane in the depth at the landmarks" + (" near the expected pose" if window else "")
             return est
+        est.plane = line
         normal, rho = line.normal()
         t = tangent(normal)
         # Points well in front of the plane are hidden by something nearer (occluder): they neither

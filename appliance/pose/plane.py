@@ -9,6 +9,9 @@ at any lateral position follows directly.
 RANSAC (vectorised over all hypotheses) rejects pockets, see-through openings and
 background that the landmark mask let in; weighted least squares on the inliers (weights
 1/Z^4, because stereo depth noise grows with Z^2) gives the estimate and its covariance.
+A ``LineWindow`` around the expected pose keeps RANSAC off lines no carrier of the request
+can lie on: the floor seen along the viewing rays (yaw 60-80 degrees) or an occluder far in
+front of the face, either of which can hold more of the points than a partly hidden face.
 """
 
 from __future__ import annotations
@@ -61,9 +64,35 @@ class LineFit:
         return self.var_a + (y - self.y0) ** 2 * self.var_b
 
 
+@dataclass(frozen=True, slots=True)
+class LineWindow:
+    """Where the face line may lie: yaw in [yaw_min, yaw_max] and x at ``y_ref`` in [x_min, x_max]
+    (vehicle frame, radians and mm)."""
+
+    yaw_min_rad: float
+    yaw_max_rad: float
+    y_ref: float
+    x_min: float
+    x_max: float
+
+    @classmethod
+    def around(cls, depth_mm: float, offset_mm: float, yaw_deg: float, half_depth_mm: float,
+               half_yaw_deg: float) -> LineWindow:
+        yaw = math.radians(yaw_deg)
+        half = math.radians(min(half_yaw_deg, 80.0))
+        return cls(yaw - half, yaw + half, offset_mm, depth_mm - half_depth_mm, depth_mm + half_depth_mm)
+
+    def admits(self, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Which lines x = c + b y lie inside (yaw = -atan(b), monotonic in b)."""
+        yaw = -np.arctan(b)
+        x_ref = c + b * self.y_ref
+        return (yaw >= self.yaw_min_rad) & (yaw <= self.yaw_max_rad) & (x_ref >= self.x_min) & (x_ref <= self.x_max)
+
+
 def fit_face_line(
     x: np.ndarray, y: np.ndarray, z_cam: np.ndarray, *, inlier_mm: float, pair_draws: np.ndarray,
-    clusters: np.ndarray | None = None, max_hypothesis_points: int = 600,
+    clusters: np.ndarray | None = None, max_hypothesis_points: int = 600, window: LineWindow | None = None,
+    window_retries: int = 1,
 ) -> LineFit | None:
     """Fit the face line to vehicle-frame points (x, y) whose camera depth is ``z_cam``.
 
@@ -73,8 +102,11 @@ def fit_face_line(
     ``clusters``: a small non-negative integer id per point (image blocks about one
     noise-correlation length wide); stereo depth noise is spatially correlated (block
     matching), so the covariance is the cluster-robust (sandwich) one whenever that is
-    larger than the independent-noise one. None when there are too few points or no
-    hypothesis is supported.
+    larger than the independent-noise one. ``window``: only hypotheses inside it are scored,
+    and the refined line must lie inside it too. A hypothesis crossing a larger plane outside
+    (an occluder, the floor) can hold a patch of it and refine onto all of it: then that plane's
+    points are set aside and the fit is tried again on the rest, ``window_retries`` times. None
+    when there are too few points or no hypothesis is supported.
     """
     n = x.size
     if n < 8:
@@ -90,6 +122,11 @@ def fit_face_line(
     b = (x[idx[:, 0]] - x[idx[:, 1]]) / dy
     b = np.minimum(np.maximum(b, -3.0), 3.0)  # beyond +-72 deg is not a carrier face we could approach
     c = x[idx[:, 0]] - b * y[idx[:, 0]]
+    if window is not None:
+        inside = window.admits(b, c)
+        if not inside.any():
+            return None
+        b, c = b[inside], c[inside]
     sub = evenly_spaced(n, min(n, max_hypothesis_points))
     # Scoring in float32 (residuals of tens of mm, resolved to 1e-3 mm) halves the memory traffic, and
     # in place: one (hypotheses x points) buffer instead of four.
@@ -117,7 +154,24 @@ def fit_face_line(
         if np.count_nonzero(inl) < 4:
             return None
         fit = _wls(x, y, w, inl)
+    if window is not None and not window.admits(np.array([fit.b]), np.array([fit.x0 + fit.a - fit.b * fit.y0]))[0]:
+        rest = ~fit.inlier_mask
+        if window_retries <= 0 or np.count_nonzero(rest) < 8:
+            return None
+        again = fit_face_line(x[rest], y[rest], z_cam[rest], inlier_mm=inlier_mm, pair_draws=pair_draws,
+                              clusters=None if clusters is None else clusters[rest],
+                              max_hypothesis_points=max_hypothesis_points, window=window,
+                              window_retries=window_retries - 1)
+        return None if again is None else _over_all_points(again, rest)
     return _cluster_robust(fit, x, y, w, clusters) if clusters is not None else fit
+
+
+def _over_all_points(fit: LineFit, kept: np.ndarray) -> LineFit:
+    """``fit`` of the ``kept`` points, its inlier mask and point count over all points (set-aside ones: not inliers)."""
+    mask = np.zeros(kept.size, dtype=bool)
+    mask[kept] = fit.inlier_mask
+    return LineFit(fit.x0, fit.y0, fit.a, fit.b, fit.var_a, fit.var_b, fit.rms_mm, int(kept.size), fit.n_inliers,
+                   mask, fit.n_clusters)
 
 
 def evenly_spaced(n: int, m: int) -> np.ndarray:

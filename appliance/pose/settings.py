@@ -28,6 +28,12 @@ class PoseSettings(_Settings):
         8000.0, gt=0, description="Depth pixels farther than this are ignored, mm.")
     plane_ransac_iterations: int = Field(
         64, ge=1, le=10000, description="RANSAC iterations of the front-face plane fit.")
+    plane_search_envelope_factor: float = Field(
+        2.0, ge=1, le=20,
+        description="The face plane is searched only where a carrier within this many placement envelopes of the "
+                    "expected pose can stand (yaw and depth), so that the floor or an occluder far in front cannot "
+                    "take the fit from a partly hidden face. A carrier beyond that is answered NO_CARRIER, within it "
+                    "but outside the envelope OUT_OF_RANGE.")
     plane_inlier_distance_mm: float = Field(
         12.0, gt=0, le=200, description="A depth point within this distance of a candidate plane is an inlier, mm.")
     plane_max_points: int = Field(

@@ -122,15 +122,30 @@ def test_a_carrier_just_beyond_the_envelope_edge_is_placed_too(catalogue):
 
 
 def test_a_sure_half_pose_outside_the_envelope_places_nothing(catalogue):
-    # more to the middle and turned further, the KLT takes part of the sure half too: that plane is 20 degrees off
+    # more to the middle and turned further, the KLT takes part of the sure half too: searched everywhere,
+    # that plane is 20 degrees off
     eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1850.0, -300.0, 40.0))
-    est = PoseEstimator().estimate(frame, lm, eu, T)
-    half = PoseEstimator().estimate(frame, lm, eu, T, face_side=1)
+    anywhere = PoseEstimator(PoseSettings(plane_search_envelope_factor=20.0))
+    est = anywhere.estimate(frame, lm, eu, T)
+    half = anywhere.estimate(frame, lm, eu, T, face_side=1)
     assert abs(half.pose.yaw_deg) > 10.0 * FACTOR
-    assert place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(),
+    assert place_unsure_corners(anywhere, est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0), Envelope(),
                                 0.6, 4.0, FACTOR) is None
     # without the envelope the half face's pose would place them, since it fits the sure side, 10 px and more off
-    wide = place_unsure_corners(PoseEstimator(), est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0),
+    wide = place_unsure_corners(anywhere, est, frame, lm, eu, T, Pose(2000.0, 0.0, 0.0),
                                 Envelope(yaw_deg=90.0), 0.6, 4.0, FACTOR)
     assert wide is not None and wide.sure_half
     assert np.linalg.norm(wide.landmarks.points - true_px, axis=1).max() > 10.0
+
+
+def test_the_search_window_keeps_the_plane_off_the_occluder(catalogue):
+    # the same frame with the default window (twice the envelope around the expected pose): the KLT's
+    # plane, 38 degrees from the pallet's, is not searched, and already the whole face's pose places the
+    # corners, 40 px off before, within 2 px
+    eu, frame, T, lm, true_px = _stretched_over_occluder(catalogue, Pose(1850.0, -300.0, 40.0))
+    expected = Pose(2000.0, 0.0, 0.0)
+    estimator = PoseEstimator()
+    est = estimator.estimate(frame, lm, eu, T, window=estimator.search_window(expected, Envelope()))
+    placed = place_unsure_corners(estimator, est, frame, lm, eu, T, expected, Envelope(), 0.6, 4.0, FACTOR)
+    assert placed is not None and placed.landmarks.placed == (False, True, True, False)
+    assert np.linalg.norm(placed.landmarks.points - true_px, axis=1).max() < 2.0

@@ -138,6 +138,22 @@ def test_pose_outside_the_envelope_is_out_of_range(catalogue, euro_frame):
     assert tr.result.pose is None and tr.raw_pose is not None
 
 
+def test_a_face_beyond_twice_the_envelope_is_not_searched(catalogue, euro_frame):
+    # pose.plane_search_envelope_factor 2: the face plane is looked for within 400 mm (plus what offset
+    # and yaw add) of the expected depth; the pallet 700 mm nearer than expected is no carrier there
+    true = _pose(euro_frame)
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px, expected=Pose(true.depth_mm + 700.0, true.offset_mm,
+                                                                              true.yaw_deg))
+    assert tr.result.code is ResultCode.NO_CARRIER, tr.result.detail
+    assert "near the expected pose" in tr.result.detail
+    turned = _run(catalogue, euro_frame, euro_frame.landmarks_px, expected=Pose(true.depth_mm, true.offset_mm,
+                                                                                 true.yaw_deg + 25.0))
+    assert turned.result.code is ResultCode.NO_CARRIER, turned.result.detail
+    between = _run(catalogue, euro_frame, euro_frame.landmarks_px, expected=Pose(true.depth_mm, true.offset_mm,
+                                                                                  true.yaw_deg + 15.0))
+    assert between.result.code is ResultCode.OUT_OF_RANGE, between.result.detail
+
+
 def _two_pallets(catalogue, gap_mm=120.0):
     ct = catalogue.get("euro_pallet")
     a = Pose(1600.0, 0.0, 2.0)

@@ -1,0 +1,77 @@
+"""The face-plane fit and the window around the expected pose that keeps it off the floor and occluders."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from appliance.domain import Pose
+from appliance.pose.estimator import PoseEstimator
+from appliance.pose.plane import LineWindow, fit_face_line
+from appliance.pose.settings import PoseSettings
+from appliance.pose.validity import Envelope
+
+
+def _face_and_floor(rng: np.random.Generator):
+    """Top view of a partly hidden face 2 m ahead, turned 3 degrees (120 points), and of 300 points on a
+    surface 0.5 m nearer seen nearly edge-on, 65 degrees from it (the floor along the viewing rays of a column off the
+    image centre, the side of a neighbour): that band holds more points than the face."""
+    s = rng.uniform(-200.0, 200.0, 120)
+    yaw = math.radians(3.0)
+    fx, fy = 2000.0 - s * math.sin(yaw), s * math.cos(yaw)
+    t = rng.uniform(-120.0, 120.0, 300)
+    gx, gy = 1500.0 - math.tan(math.radians(65.0)) * t, -250.0 + t  # x = c + b y with yaw = -atan(b) = 65 deg
+    x, y = np.concatenate([fx, gx]), np.concatenate([fy, gy])
+    return x + rng.normal(0, 2.0, x.size), y + rng.normal(0, 2.0, y.size)
+
+
+def test_without_a_window_the_floor_band_takes_the_fit_and_with_one_the_face_does():
+    rng = np.random.default_rng(5)
+    x, y = _face_and_floor(rng)
+    draws = rng.random((64, 2))
+    loose = fit_face_line(x, y, np.hypot(x, y), inlier_mm=12.0, pair_draws=draws)
+    assert loose is not None and abs(math.degrees(loose.yaw_rad)) > 60.0
+    window = LineWindow.around(2000.0, 0.0, 0.0, 400.0, 20.0)
+    fit = fit_face_line(x, y, np.hypot(x, y), inlier_mm=12.0, pair_draws=draws, window=window)
+    assert fit is not None and math.degrees(fit.yaw_rad) == pytest.approx(3.0, abs=0.3)
+    assert fit.x_at(0.0) == pytest.approx(2000.0, abs=2.0)
+
+
+def test_a_plane_just_outside_the_window_is_set_aside_and_the_face_found_behind_it():
+    # an occluder turned 22 degrees (outside a +-20 degree window) with three times the face's points:
+    # hypotheses at 19 degrees through it are admitted and refine onto all of it, outside the window
+    rng = np.random.default_rng(8)
+    s = rng.uniform(-200.0, 200.0, 120)
+    yaw = math.radians(3.0)
+    t = rng.uniform(-150.0, 150.0, 360)
+    occ = math.radians(22.0)
+    x = np.concatenate([2000.0 - s * math.sin(yaw), 1850.0 - t * math.sin(occ)]) + rng.normal(0, 1.5, 480)
+    y = np.concatenate([s * math.cos(yaw), -300.0 + t * math.cos(occ)]) + rng.normal(0, 1.5, 480)
+    window = LineWindow.around(2000.0, 0.0, 0.0, 400.0, 20.0)
+    args = dict(inlier_mm=12.0, pair_draws=rng.random((64, 2)), window=window)
+    assert fit_face_line(x, y, np.hypot(x, y), window_retries=0, **args) is None
+    fit = fit_face_line(x, y, np.hypot(x, y), **args)
+    assert fit is not None and math.degrees(fit.yaw_rad) == pytest.approx(3.0, abs=0.3)
+    assert fit.n_points == 480 and not fit.inlier_mask[120:].any()
+
+
+def test_a_window_that_admits_no_hypothesis_gives_no_fit():
+    rng = np.random.default_rng(6)
+    x, y = _face_and_floor(rng)
+    far = LineWindow.around(3500.0, 0.0, 0.0, 400.0, 20.0)  # the carrier is not within 400 mm of 3.5 m
+    assert fit_face_line(x, y, np.hypot(x, y), inlier_mm=12.0, pair_draws=rng.random((64, 2)), window=far) is None
+
+
+def test_the_window_is_the_envelope_times_the_factor_and_its_depth_allows_for_offset_and_yaw():
+    est = PoseEstimator(PoseSettings(plane_search_envelope_factor=2.0))
+    w = est.search_window(Pose(2000.0, 100.0, 5.0), Envelope(200.0, 200.0, 10.0))
+    assert math.degrees(w.yaw_min_rad) == pytest.approx(-15.0) and math.degrees(w.yaw_max_rad) == pytest.approx(25.0)
+    # a carrier 400 mm to the side, turned 25 degrees, has its line 400 tan(25) mm off at the expected offset
+    half = 400.0 + 400.0 * math.tan(math.radians(25.0))
+    assert (w.x_min, w.x_max, w.y_ref) == pytest.approx((2000.0 - half, 2000.0 + half, 100.0))
+    b = np.array([-math.tan(math.radians(24.0)), -math.tan(math.radians(26.0)), 0.0, 0.0])
+    c = np.array([2000.0, 2000.0, 2000.0 + half + 1.0, 2000.0 - half + 1.0]) - b * 100.0
+    assert w.admits(b, c).tolist() == [True, False, False, True]
+
