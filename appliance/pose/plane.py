@@ -37,6 +37,7 @@ class LineFit:
     n_inliers: int
     inlier_mask: np.ndarray
     n_clusters: int = 0     # noise clusters behind the cluster-robust covariance (0: independent noise)
+    slope_dof: float = 0.0  # effective degrees of freedom of that variance for the slope (0: not clustered)
 
     @property
     def inlier_share(self) -> float:
@@ -171,7 +172,7 @@ def _over_all_points(fit: LineFit, kept: np.ndarray) -> LineFit:
     mask = np.zeros(kept.size, dtype=bool)
     mask[kept] = fit.inlier_mask
     return LineFit(fit.x0, fit.y0, fit.a, fit.b, fit.var_a, fit.var_b, fit.rms_mm, int(kept.size), fit.n_inliers,
-                   mask, fit.n_clusters)
+                   mask, fit.n_clusters, fit.slope_dof)
 
 
 def evenly_spaced(n: int, m: int) -> np.ndarray:
@@ -224,6 +225,12 @@ def _cluster_robust(fit: LineFit, x: np.ndarray, y: np.ndarray, w: np.ndarray, c
     Syy = float((ws * dy) @ dy)
     var_a = max(fit.var_a, float(g0 @ g0) * corr / (W * W))
     var_b = max(fit.var_b, float(g1 @ g1) * corr / (Syy * Syy)) if Syy > 0 else fit.var_b
+    # Satterthwaite: the slope's variance is a sum of one term per cluster, each about proportional to
+    # the cluster's weight times its squared lever arm, so the clusters far from the centre weigh most
+    # and the estimate has fewer degrees of freedom than there are clusters.
+    h = np.bincount(cid, weights=ws * dy * dy)
+    hh = float(h @ h)
+    dof = float(h.sum()) ** 2 / hh if hh > 0 else 0.0
     # (dataclasses.replace, spelt out: it introspects the fields on every call)
     return LineFit(fit.x0, fit.y0, fit.a, fit.b, var_a, var_b, fit.rms_mm, fit.n_points, fit.n_inliers,
-                   fit.inlier_mask, nc)
+                   fit.inlier_mask, nc, dof)

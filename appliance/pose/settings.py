@@ -220,6 +220,13 @@ class ValiditySettings(_Settings):
     disagreement_sigmas: float = Field(
         3.0, gt=0, le=50, description="Independent estimates may also differ by this many combined sigmas "
                                       "(the larger of this and max_disagreement_* applies).")
+    slope_dof_factor: float = Field(
+        2.0, ge=0, le=100,
+        description="The yaw's uncertainty check uses Student-t tails with this many times the effective "
+                    "(Satterthwaite) degrees of freedom of the plane slope's cluster-robust variance, minus one, "
+                    "where that is fewer than the clusters give: far and half-hidden faces rest their yaw on the "
+                    "few noise clusters at their ends. 2 matches the measured 95 % quantiles of |yaw error| / "
+                    "uncertainty; 0: the clusters only.")
     uncertainty_sigmas: float = Field(
         3.0, ge=0, le=20,
         description="VALID needs this many one-sigma uncertainties of each pose element to fit inside its tolerance "

@@ -222,9 +222,13 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
     # Depth and yaw come from the plane fit, whose covariance rests on a few noise clusters when the
     # face is small or far: its standardised error then has Student-t tails, not normal ones.
     u_plane = student_t_multiplier(u, plane.n_clusters - 2) if plane is not None and plane.n_clusters else u
+    # The yaw (the slope) rests mostly on the clusters at the face's ends: fewer degrees of freedom still.
+    u_yaw = u_plane
+    if v.slope_dof_factor > 0 and plane is not None and plane.slope_dof > 0:
+        u_yaw = max(u_plane, student_t_multiplier(u, v.slope_dof_factor * plane.slope_dof - 1))
     for name, sd, t, unit, k in (("depth", sigma.depth_mm, tol[0], "mm", u_plane),
                                  ("offset", sigma.offset_mm, tol[1], "mm", u),
-                                 ("yaw", sigma.yaw_deg, tol[2], "deg", u_plane)):
+                                 ("yaw", sigma.yaw_deg, tol[2], "deg", u_yaw)):
         if not (k * sd <= t):
             fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}")
     if len(edges) == 2:

@@ -75,3 +75,23 @@ def test_the_window_is_the_envelope_times_the_factor_and_its_depth_allows_for_of
     c = np.array([2000.0, 2000.0, 2000.0 + half + 1.0, 2000.0 - half + 1.0]) - b * 100.0
     assert w.admits(b, c).tolist() == [True, False, False, True]
 
+
+def _clustered_line(y_centres: np.ndarray, per_cluster: int, rng: np.random.Generator):
+    y = np.repeat(y_centres, per_cluster) + rng.uniform(-5.0, 5.0, y_centres.size * per_cluster)
+    x = 2000.0 + 0.05 * y + rng.normal(0.0, 3.0, y.size)
+    return x, y, np.repeat(np.arange(y_centres.size), per_cluster)
+
+
+def test_the_slope_rests_on_fewer_degrees_of_freedom_than_there_are_clusters():
+    rng = np.random.default_rng(7)
+    draws = rng.random((64, 2))
+    # 20 clusters evenly along the face: the outer ones weigh most; uniform lever arms give about
+    # 20 E[y^2]^2 / E[y^4] = 20 (1/3)^2 / (1/5) = 11 degrees of freedom
+    x, y, cl = _clustered_line(np.linspace(-400.0, 400.0, 20), 30, rng)
+    even = fit_face_line(x, y, np.full(x.size, 2000.0), inlier_mm=15.0, pair_draws=draws, clusters=cl)
+    assert even.n_clusters == 20 and even.slope_dof == pytest.approx(20 * (1 / 3) ** 2 / (1 / 5), rel=0.1)
+    # the same 20 clusters bunched in the middle but for one at either end: those two carry the slope
+    centres = np.concatenate([[-400.0], np.linspace(-60.0, 60.0, 18), [400.0]])
+    x, y, cl = _clustered_line(centres, 30, rng)
+    ends = fit_face_line(x, y, np.full(x.size, 2000.0), inlier_mm=15.0, pair_draws=draws, clusters=cl)
+    assert ends.n_clusters == 20 and 2.0 <= ends.slope_dof < 2.5

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from generated_frames import generated
@@ -13,6 +15,7 @@ from appliance.geometry import pose_from_model_to_camera, project_landmarks
 from appliance.pipeline import Pipeline
 from appliance.pose.oracle import OracleLandmarkDetector, parse_oracle_spec
 from appliance.pose.settings import ValiditySettings
+from appliance.pose.validity import Envelope, judge
 
 
 def _pose(s):
@@ -244,10 +247,6 @@ def test_a_partly_seen_edge_that_contradicts_the_width_refuses_a_one_edge_pose(c
     # One-edge mode (the left edge mostly behind something nearer) does not measure the width; where
     # the left edge was still found in a few rows, they must agree with the catalogue. 35 mm more is a
     # mesh box's 835 mm base under a Euro pallet request (found in a seed-9101 synthetic frame).
-    from dataclasses import replace
-
-    from appliance.pose.validity import Envelope, judge
-
     tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
     est = tr.estimate
     assert tr.result.valid and est.left.rows_searched >= 8
@@ -264,10 +263,6 @@ def test_a_partly_seen_edge_that_contradicts_the_width_refuses_a_one_edge_pose(c
 def test_edges_that_disagree_with_the_width_refuse_for_the_centre_they_imply(catalogue, euro_frame):
     # both edges found but 2 x 0.8 offset tolerances closer than the catalogue width: one is off, the
     # centre by half of that, more than validity.max_width_offset_share (0.7) of the tolerance
-    from dataclasses import replace
-
-    from appliance.pose.validity import Envelope, judge
-
     tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
     est = tr.estimate
     tol_offset = est.pose.depth_mm * est.face.tolerance[1] / 100.0
@@ -279,3 +274,19 @@ def test_edges_that_disagree_with_the_width_refuse_for_the_centre_they_imply(cat
         assert (verdict.code is ResultCode.OK) is valid, (share, verdict.detail)
         if not valid:
             assert "edge_agreement" in verdict.failed and "centre may be" in verdict.detail
+
+
+def test_a_yaw_resting_on_few_clusters_needs_a_wider_margin(catalogue, euro_frame):
+    # the same estimate, its yaw uncertainty 0.2 deg on 60 clusters: with the slope's variance spread
+    # over them valid; resting on two (the face's ends, 2 effective degrees of freedom) refused
+    tr = _run(catalogue, euro_frame, euro_frame.landmarks_px)
+    est = tr.estimate
+    est.sigma = Pose(est.sigma.depth_mm, est.sigma.offset_mm, 0.2)
+    lm = Landmarks(euro_frame.landmarks_px, np.ones(4))
+    expected = euro_frame.request.expected
+    est.plane = replace(est.plane, n_clusters=60, slope_dof=40.0)
+    assert judge(est, lm, expected, ValiditySettings(), Envelope()).code is ResultCode.OK
+    est.plane = replace(est.plane, slope_dof=2.0)
+    verdict = judge(est, lm, expected, ValiditySettings(), Envelope())
+    assert verdict.failed == ("yaw_uncertainty",), verdict.detail
+    assert judge(est, lm, expected, ValiditySettings(slope_dof_factor=0.0), Envelope()).code is ResultCode.OK
