@@ -48,10 +48,9 @@ def place_unsure_corners(estimator: PoseEstimator, est: PoseEstimate, frame: RGB
     face's plane may lie on the occluder. The widening lets a carrier placed at the envelope's edge,
     whose estimate strays a little beyond it, be placed too. None when neither pose places them."""
     args = (carrier, frame.intrinsics, vehicle_from_camera, unsure_below, max_residual_px)
-    search_envelope = envelope
-    envelope = Envelope(envelope.depth_mm * envelope_factor, envelope.offset_mm * envelope_factor,
-                        envelope.yaw_deg * envelope_factor)
-    placed = complete_landmarks(landmarks, _inside(est.pose, expected, envelope), *args)
+    placing = Envelope(envelope.depth_mm * envelope_factor, envelope.offset_mm * envelope_factor,
+                       envelope.yaw_deg * envelope_factor)
+    placed = complete_landmarks(landmarks, _inside(est.pose, expected, placing), *args)
     if placed is not None:
         return placed
     unsure = corners_to_place(landmarks.confidence, unsure_below)
@@ -61,8 +60,8 @@ def place_unsure_corners(estimator: PoseEstimator, est: PoseEstimate, frame: RGB
     if left == right:
         return None
     half = estimator.estimate(frame, landmarks, carrier, vehicle_from_camera, face_side=-1 if left else 1,
-                              window=estimator.search_window(expected, search_envelope))
-    placed = complete_landmarks(landmarks, _inside(half.pose, expected, envelope), *args)
+                              window=estimator.search_window(expected, envelope))
+    placed = complete_landmarks(landmarks, _inside(half.pose, expected, placing), *args)
     return None if placed is None else Completion(placed.landmarks, placed.residual_px, sure_half=True)
 
 

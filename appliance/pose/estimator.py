@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +36,9 @@ from appliance.pose.plane import LineFit, LineWindow, evenly_spaced, fit_face_li
 from appliance.pose.pnp import PnPResult, solve_floor_pnp
 from appliance.pose.settings import PoseSettings, ValiditySettings
 from appliance.pose.stats import median
+
+if TYPE_CHECKING:  # validity imports this module
+    from appliance.pose.validity import EnvelopeLike
 
 
 @dataclass(slots=True)
@@ -82,9 +86,9 @@ class PoseEstimator:
         for carrier in carriers:
             solid_levels(face_model(carrier))
 
-    def search_window(self, expected: Pose, envelope) -> LineWindow:
+    def search_window(self, expected: Pose, envelope: EnvelopeLike) -> LineWindow:
         """Where the face line of a carrier within ``pose.plane_search_envelope_factor`` placement envelopes
-        (any object with depth_mm, offset_mm, yaw_deg) of ``expected`` can lie. Its depth is taken at the
+        of ``expected`` can lie. Its depth is taken at the
         expected lateral position, so a carrier offset sideways and turned moves it by offset x tan(yaw)."""
         k = self.settings.plane_search_envelope_factor
         half_yaw = min(k * envelope.yaw_deg, 80.0)
