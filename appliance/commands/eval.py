@@ -172,7 +172,8 @@ def run(args: argparse.Namespace) -> int:
                     in_envelope=true is not None and within_envelope(true, sample.request.expected, envelope),
                     has_target=true is not None, valid=r.valid, code=r.code.name, stage_ms=r.stage_ms,
                     true_depth_mm=true.depth_mm if true else math.nan, true_yaw_deg=true.yaw_deg if true else math.nan,
-                    ref_depth_mm=ref_depth, failed_checks=r.failed_checks)
+                    ref_depth_mm=ref_depth, failed_checks=r.failed_checks,
+                    ref=f"{ref.split}/{ref.scene_id}/{ref.im_id}")
                 if r.valid and true is not None:
                     _score_pose(fs, r.pose, true, ct)
                     fs.sigma = r.uncertainty

@@ -71,6 +71,8 @@ def print_report(summary: dict, methods: list[str]) -> None:
             print(f"uncertainty check: |error| <= 2 sigma for {cal[0]:.1%} (depth), {cal[1]:.1%} (offset), "
                   f"{cal[2]:.1%} (yaw) of valid results (95.4 % if the sigmas are honest)")
         if m == "ours":
+            for line in false_valid_lines(ms["all"]):
+                print(line)
             print("targets (frames at 0.8-3.0 m):")
             for t in ms["targets"]:
                 print(f"  [{'met' if t['met'] else 'NOT MET'}] {t['target']}: {t['measured']}")
@@ -92,6 +94,26 @@ def print_report(summary: dict, methods: list[str]) -> None:
         print(f"{k:<10}" + "".join(f"{c:>34}" for c in cells))
     print(f"study timing: positioning {scoring.STUDY_POSITIONING_MS} ms, whole approach {scoring.STUDY_TOTAL_MS} ms "
           "per frame (its hardware)")
+
+
+def false_valid_lines(summary: dict, limit: int = 20) -> list[str]:
+    """The valid results that were wrong, one line each (at most ``limit``), to look them up again."""
+    frames = summary.get("false_valid_frames") or []
+    if not frames:
+        return []
+    lines = [f"valid but wrong: {len(frames)} frame(s) (split/scene/image; error found - true, and the reported "
+             f"one-sigma uncertainty)"]
+    for f in frames[:limit]:
+        if "error" not in f:
+            lines.append(f"  {f['ref']} {f['carrier_type']}: valid without a carrier")
+            continue
+        e, sg = f["error"], f.get("sigma")
+        unc = f" (sigma {sg[0]:.1f} mm, {sg[1]:.1f} mm, {sg[2]:.2f} deg)" if sg else ""
+        lines.append(f"  {f['ref']} {f['carrier_type']} at {f['true_depth_mm'] / 1000:.2f} m, {f['class']}: "
+                     f"{e[0]:+.1f} mm, {e[1]:+.1f} mm, {e[2]:+.2f} deg{unc}")
+    if len(frames) > limit:
+        lines.append(f"  ... and {len(frames) - limit} more (--json lists them all)")
+    return lines
 
 
 def print_sweep(setting: str, current: object, per_value: dict[str, dict]) -> None:

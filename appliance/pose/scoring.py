@@ -72,6 +72,7 @@ class FrameScore:
     stage_ms: dict[str, float] = field(default_factory=dict)
     failed_checks: tuple[str, ...] = ()  # validity checks that refused it
     refused_within: bool | None = None  # not valid, target present: was the pose it computed within tolerance?
+    ref: str = ""              # split/scene_id/im_id, to find the frame again
 
     @property
     def frame_within(self) -> bool:
@@ -109,6 +110,7 @@ def summarise(scores: list[FrameScore]) -> dict:
             out["within_2_sigma"] = [float(x) for x in (z <= 2.0).mean(axis=0)]
     out["false_valid_rate"] = len(false_valid) / n if n else math.nan
     out["false_valid"] = len(false_valid)
+    out["false_valid_frames"] = [_wrong(s) for s in false_valid]
     out["no_carrier_frames"] = len(no_c)
     out["no_carrier_not_valid"] = sum(not s.valid for s in no_c) / len(no_c) if no_c else math.nan
     stages = sorted({k for s in scores for k in s.stage_ms})
@@ -143,6 +145,18 @@ def summarise(scores: list[FrameScore]) -> dict:
         / len(env) if env else math.nan
     out["refusals_by_check"] = dict(sorted(checks.items(), key=lambda kv: -kv[1]))
     out["refusals_by_sole_check"] = dict(sorted(alone.items(), key=lambda kv: -kv[1]))
+    return out
+
+
+def _wrong(s: FrameScore) -> dict:
+    """A valid result that was wrong, with what it takes to look at it again (diagnostics, --predictions)."""
+    out: dict = {"ref": s.ref, "carrier_type": s.carrier_type, "class": s.klass}
+    if s.has_target and s.error is not None:
+        out["true_depth_mm"] = s.true_depth_mm
+        out["error"] = [s.error.depth_mm, s.error.offset_mm, s.error.yaw_deg]
+        out["within"] = list(s.within) if s.within is not None else None
+        if s.sigma is not None:
+            out["sigma"] = [s.sigma.depth_mm, s.sigma.offset_mm, s.sigma.yaw_deg]
     return out
 
 

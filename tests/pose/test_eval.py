@@ -72,6 +72,31 @@ def test_summary_counts_why_in_envelope_frames_were_refused():
     assert s["availability_ceiling"] == 2 / 3
 
 
+def test_the_wrong_valid_results_are_named_so_they_can_be_looked_at_again():
+    from appliance.domain import Pose
+    from appliance.pose.report import false_valid_lines
+    from appliance.pose.scoring import FrameScore, summarise
+
+    right = FrameScore(klass="exact", carrier_type="euro_pallet", bucket="0.8-1.5 m", in_envelope=True,
+                       has_target=True, valid=True, code="OK", error=Pose(0.2, 0.1, 0.01), within=(True, True, True),
+                       ref="test/0/1")
+    wrong = FrameScore(klass="0-10 cm", carrier_type="klt_6280", bucket="1.5-2.2 m", in_envelope=True,
+                       has_target=True, valid=True, code="OK", error=Pose(-1.9, -0.9, 1.42), within=(True, True, False),
+                       sigma=Pose(0.8, 2.3, 0.28), true_depth_mm=1817.0, ref="test/18/76")
+    ghost = FrameScore(klass="no carrier", carrier_type="gitterbox", bucket="other depth", in_envelope=False,
+                       has_target=False, valid=True, code="OK", ref="test/3/4")
+    s = summarise([right, wrong, ghost])
+    assert s["false_valid"] == 2 and [f["ref"] for f in s["false_valid_frames"]] == ["test/18/76", "test/3/4"]
+    lines = false_valid_lines(s)
+    assert lines[0].startswith("valid but wrong: 2 frame(s)")
+    assert lines[1] == ("  test/18/76 klt_6280 at 1.82 m, 0-10 cm: -1.9 mm, -0.9 mm, +1.42 deg "
+                        "(sigma 0.8 mm, 2.3 mm, 0.28 deg)")
+    assert lines[2] == "  test/3/4 gitterbox: valid without a carrier"
+    assert false_valid_lines(summarise([right])) == []
+    many = summarise([wrong] * 25)
+    assert len(false_valid_lines(many)) == 22 and "and 5 more" in false_valid_lines(many)[-1]
+
+
 def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
     ds = tmp_path / "ds"
     generate(ds, 8, seed=321, split="test", resolution=(640, 480), catalogue=catalogue)
