@@ -173,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
                     has_target=true is not None, valid=r.valid, code=r.code.name, stage_ms=r.stage_ms,
                     true_depth_mm=true.depth_mm if true else math.nan, true_yaw_deg=true.yaw_deg if true else math.nan,
                     ref_depth_mm=ref_depth, failed_checks=r.failed_checks,
-                    ref=f"{ref.split}/{ref.scene_id}/{ref.im_id}")
+                    ref=f"{ref.split}/{ref.scene_id}/{ref.im_id}",
+                    image_size=f"{sample.frame.intrinsics.width}x{sample.frame.intrinsics.height}")
                 if r.valid and true is not None:
                     _score_pose(fs, r.pose, true, ct)
                     fs.sigma = r.uncertainty
@@ -199,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
             "by_class": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "klass").items(), key=_cls_order)},
             "by_type": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "carrier_type").items())},
             "by_depth": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "bucket").items())},
+            "by_image_size": scoring.by_image_size(ss),
             "targets": [{"target": t, "met": ok, "measured": v} for t, ok, v in scoring.targets(ss)],
         }
     summary["study"] = {"by_class": scoring.STUDY, "positioning_ms": scoring.STUDY_POSITIONING_MS,

@@ -47,8 +47,8 @@ def print_report(summary: dict, methods: list[str]) -> None:
             print("   ** ORACLE LANDMARKS, not the product: these figures test pose and validity in isolation **")
         print(_HEAD)
         print(_row("all", ms["all"]))
-        for section in ("by_class", "by_type", "by_depth"):
-            for k, s in ms[section].items():
+        for section in ("by_class", "by_type", "by_depth", "by_image_size"):
+            for k, s in ms.get(section, {}).items():
                 print(_row(k, s))
         lat = ms["all"]["latency_ms"]
         print("latency ms (p50/p99): " + ", ".join(f"{k} {_f(v['p50'])}/{_f(v['p99'])}" for k, v in lat.items()))

@@ -73,6 +73,7 @@ class FrameScore:
     failed_checks: tuple[str, ...] = ()  # validity checks that refused it
     refused_within: bool | None = None  # not valid, target present: was the pose it computed within tolerance?
     ref: str = ""              # split/scene_id/im_id, to find the frame again
+    image_size: str = ""       # "640x480": the camera resolution, which sets how far a narrow face's yaw is certain
 
     @property
     def frame_within(self) -> bool:
@@ -168,6 +169,22 @@ def group(scores: list[FrameScore], key: str) -> dict[str, list[FrameScore]]:
 
 
 TARGET_DEPTH_MM = (800.0, 3000.0)
+
+
+def by_image_size(scores: list[FrameScore]) -> dict[str, dict]:
+    """Figures per camera resolution on the targets' frames (0.8-3.0 m), keyed "640x480, 0.8-3.0 m",
+    smallest first: what choosing a resolution at commissioning buys (empty with one resolution)."""
+    lo, hi = TARGET_DEPTH_MM
+    sizes = group([s for s in scores if lo <= s.ref_depth_mm <= hi and s.image_size], "image_size")
+    if len(sizes) < 2:
+        return {}
+
+    def pixels(size: str) -> int:
+        w, _, h = size.partition("x")
+        return int(w) * int(h) if w.isdigit() and h.isdigit() else 0
+
+    return {f"{k} {lo / 1000:.1f}-{hi / 1000:.1f} m": summarise(v)
+            for k, v in sorted(sizes.items(), key=lambda kv: pixels(kv[0]))}
 
 
 def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:

@@ -39,6 +39,7 @@ def test_eval_runs_end_to_end_and_writes_predictions(tmp_path, capsys, catalogue
     ours = s["methods"]["ours"]["all"]
     assert ours["frames"] == 6 and 0.0 <= ours["false_valid_rate"] <= 1.0
     assert {"landmarks", "pose", "validity", "total", "pose+validity"} <= set(ours["latency_ms"])
+    assert s["methods"]["ours"]["by_image_size"] == {}  # one resolution: nothing to compare
     assert (plots / "error_vs_distance.png").stat().st_size > 1000
     assert (plots / "error_vs_yaw.png").stat().st_size > 1000
 
@@ -95,6 +96,31 @@ def test_the_wrong_valid_results_are_named_so_they_can_be_looked_at_again():
     assert false_valid_lines(summarise([right])) == []
     many = summarise([wrong] * 25)
     assert len(false_valid_lines(many)) == 22 and "and 5 more" in false_valid_lines(many)[-1]
+
+
+def test_availability_per_camera_resolution_on_the_targets_frames(capsys):
+    from appliance.domain import Pose
+    from appliance.pose.report import print_report
+    from appliance.pose.scoring import FrameScore, by_image_size, summarise
+
+    def frame(size, depth, valid):
+        return FrameScore(klass="exact", carrier_type="klt_6280", bucket="", in_envelope=True, has_target=True,
+                          valid=valid, code="OK" if valid else "LOW_CONFIDENCE", ref_depth_mm=depth, image_size=size,
+                          error=Pose(0.1, 0.1, 0.01) if valid else None, within=(True, True, True) if valid else None)
+
+    frames = [frame("1280x720", 2500.0, True), frame("640x480", 2500.0, False), frame("640x480", 1000.0, True),
+              frame("848x480", 2900.0, True), frame("640x480", 3400.0, True)]  # beyond the targets' 3.0 m: left out
+    sizes = by_image_size(frames)
+    assert list(sizes) == ["640x480 0.8-3.0 m", "848x480 0.8-3.0 m", "1280x720 0.8-3.0 m"]  # by pixel count
+    assert [v["frames"] for v in sizes.values()] == [2, 1, 1]
+    assert sizes["640x480 0.8-3.0 m"]["availability"] == 0.5
+    assert by_image_size([f for f in frames if f.image_size == "640x480"]) == {}
+    summary = {"dataset": "d", "frames": 5, "methods": {"ours": {
+        "landmarks": "onnx", "all": summarise(frames), "by_class": {}, "by_type": {}, "by_depth": {},
+        "by_image_size": sizes, "targets": []}}}
+    print_report(summary, ["ours"])
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("640x480 0.8-3.0 m"))
+    assert row.split()[3:5] == ["2", "50.0%"]
 
 
 def test_eval_sweep_rejudges_the_same_estimates(tmp_path, capsys, catalogue):
