@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="take serial, resolution and fps from this configuration's camera options "
                         "(when its camera plugin is realsense)")
     p.add_argument("--serial", default=None, help="camera serial number (default: the first RealSense found)")
-    p.add_argument("--width-px", type=int, default=None, help="stream width, pixels (default 640)")
+    p.add_argument("--width-px", type=int, default=None, help="stream width, pixels (default 848)")
     p.add_argument("--height-px", type=int, default=None, help="stream height, pixels (default 480)")
     p.add_argument("--fps", type=int, default=None, help="frames per second (default 15)")
 
@@ -55,7 +55,7 @@ class LiveRecording:
     wrong serial, unsupported mode) and leaves no files behind.
     """
 
-    def __init__(self, path: Path | str, serial: str | None = None, width_px: int = 640, height_px: int = 480,
+    def __init__(self, path: Path | str, serial: str | None = None, width_px: int = 848, height_px: int = 480,
                  fps: int = 15) -> None:
         self.path = check_db3_path(path)
         self.serial, self.width_px, self.height_px, self.fps = serial, width_px, height_px, fps

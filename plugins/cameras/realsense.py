@@ -79,10 +79,11 @@ class FilterOptions(_Strict):
 class Options(_Strict):
     serial: str | None = Field(None, min_length=1, description="Serial number of the camera; none: the first "
                                                                "RealSense found.")
-    width_px: int = Field(640, ge=160, le=1920,
-                          description="Colour and depth width, pixels (D455: 640, 848, 1280). 1280x720 gives far "
-                                      "and narrow faces a certain yaw more often, for about 7 ms more alignment a "
-                                      "frame than 640x480 (docs/commissioning.md, section 1).")
+    width_px: int = Field(848, ge=160, le=1920,
+                          description="Colour and depth width, pixels (D455: 640, 848, 1280). 848x480 is Intel's "
+                                      "optimal depth mode for this camera's imagers; 1280x720 gives far and narrow "
+                                      "faces a certain yaw more often still, for about 6 ms more alignment a frame "
+                                      "(docs/commissioning.md, section 1).")
     height_px: int = Field(480, ge=120, le=1080, description="Colour and depth height, pixels (D455: 480, 720, 800).")
     fps: int = Field(15, ge=1, le=90, description="Frames per second of both streams (D455: 5, 15, 30, 60, 90).")
     filters: FilterOptions = Field(default_factory=FilterOptions, description="Depth post-processing, applied "

@@ -32,7 +32,7 @@ hardware = pytest.mark.skipif(not camera_connected(), reason="no RealSense camer
 
 def test_options_defaults_and_validation():
     o = Options()
-    assert (o.width_px, o.height_px, o.fps, o.serial) == (640, 480, 15, None)
+    assert (o.width_px, o.height_px, o.fps, o.serial) == (848, 480, 15, None)
     assert not o.filters.decimation.enabled and o.filters.spatial.enabled and o.filters.temporal.enabled
     assert not o.filters.hole_filling.enabled
     with pytest.raises(ValidationError, match="extra"):
@@ -209,6 +209,6 @@ async def test_live_d455_delivers_aligned_frames():
         t = time.monotonic()
         f = await cam.frame_after(t, 5.0)
         assert f.timestamp_s > t
-        assert f.depth.shape == (480, 640) and f.color.shape == (480, 640, 3)
+        assert f.depth.shape == (480, 848) and f.color.shape == (480, 848, 3)
         assert 300 < f.intrinsics.fx < 500 and f.depth_scale_mm > 0
         assert cam.device_info.get("serial")
