@@ -172,7 +172,7 @@ TARGET_DEPTH_MM = (800.0, 3000.0)
 
 
 def by_image_size(scores: list[FrameScore]) -> dict[str, dict]:
-    """Figures per camera resolution on the targets' frames (0.8-3.0 m), keyed "640x480, 0.8-3.0 m",
+    """Figures per camera resolution on the targets' frames (0.8-3.0 m), keyed "640x480 0.8-3.0 m",
     smallest first: what choosing a resolution at commissioning buys (empty with one resolution)."""
     lo, hi = TARGET_DEPTH_MM
     sizes = group([s for s in scores if lo <= s.ref_depth_mm <= hi and s.image_size], "image_size")
