@@ -225,12 +225,43 @@ def _cluster_robust(fit: LineFit, x: np.ndarray, y: np.ndarray, w: np.ndarray, c
     Syy = float((ws * dy) @ dy)
     var_a = max(fit.var_a, float(g0 @ g0) * corr / (W * W))
     var_b = max(fit.var_b, float(g1 @ g1) * corr / (Syy * Syy)) if Syy > 0 else fit.var_b
+    h = np.bincount(cid, weights=ws * dy * dy)
+    if Syy > 0:
+        ca, cb = _cr2_scores(g0, g1, np.bincount(cid, weights=ws), np.bincount(cid, weights=ws * dy), h, W, Syy)
+        var_a = max(var_a, float(ca @ ca) / W)
+        var_b = max(var_b, float(cb @ cb) / Syy)
     # Satterthwaite: the slope's variance is a sum of one term per cluster, each about proportional to
     # the cluster's weight times its squared lever arm, so the clusters far from the centre weigh most
     # and the estimate has fewer degrees of freedom than there are clusters.
-    h = np.bincount(cid, weights=ws * dy * dy)
     hh = float(h @ h)
     dof = float(h.sum()) ** 2 / hh if hh > 0 else 0.0
     # (dataclasses.replace, spelt out: it introspects the fields on every call)
     return LineFit(fit.x0, fit.y0, fit.a, fit.b, var_a, var_b, fit.rms_mm, fit.n_points, fit.n_inliers,
                    fit.inlier_mask, nc, dof)
+
+
+def _cr2_scores(g0: np.ndarray, g1: np.ndarray, s0: np.ndarray, s1: np.ndarray, s2: np.ndarray, W: float,
+                Syy: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per cluster, the standardised scores (I - M_g)^-1/2 z_g of the Bell-McCaffrey (CR2) sandwich.
+
+    A cluster's residuals are shrunk by its own pull on the fit (its leverage M_g, the share of the
+    information it holds); the end clusters a slope rests on pull most, so their residuals understate
+    their noise most. With centred coordinates M_g is 2 x 2 (sums of w, w dy, w dy^2 in the cluster,
+    scaled by W and Syy) and z_g = (g0 / sqrt W, g1 / sqrt Syy), so the correction is a 2 x 2 matrix
+    function per cluster, in closed form. Returns the two components; their squares sum to the
+    variances times W and Syy."""
+    m00, m11, m01 = s0 / W, s2 / Syy, s1 / math.sqrt(W * Syy)
+    z0, z1 = g0 / math.sqrt(W), g1 / math.sqrt(Syy)
+    # N = I - M; eigenvalues mu1 >= mu2, kept above 1e-3 (a cluster holding nearly all the information)
+    half_tr = 1.0 - 0.5 * (m00 + m11)
+    disc = np.sqrt(0.25 * (m00 - m11) ** 2 + m01 * m01)
+    mu1, mu2 = np.maximum(half_tr + disc, 1e-3), np.maximum(half_tr - disc, 1e-3)
+    f1, f2 = 1.0 / np.sqrt(mu1), 1.0 / np.sqrt(mu2)
+    # f(N) = f1 P1 + f2 P2 with P1 = (N - mu2 I) / (mu1 - mu2): on z, a combination of z and N z
+    n0 = (1.0 - m00) * z0 - m01 * z1
+    n1 = -m01 * z0 + (1.0 - m11) * z1
+    gap = mu1 - mu2
+    same = gap < 1e-9
+    c_n = np.where(same, 0.0, (f1 - f2) / np.where(same, 1.0, gap))
+    c_z = np.where(same, f1, f2 - c_n * mu2)
+    return c_z * z0 + c_n * n0, c_z * z1 + c_n * n1

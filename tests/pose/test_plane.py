@@ -95,3 +95,44 @@ def test_the_slope_rests_on_fewer_degrees_of_freedom_than_there_are_clusters():
     x, y, cl = _clustered_line(centres, 30, rng)
     ends = fit_face_line(x, y, np.full(x.size, 2000.0), inlier_mm=15.0, pair_draws=draws, clusters=cl)
     assert ends.n_clusters == 20 and 2.0 <= ends.slope_dof < 2.5
+
+
+def test_the_small_sample_correction_is_the_matrix_function_of_each_clusters_leverage():
+    from appliance.pose.plane import _cr2_scores
+
+    rng = np.random.default_rng(11)
+    W, Syy = 3.0, 7.0
+    for _ in range(20):
+        a = rng.uniform(0.0, 0.6, (2, 2))
+        M = (a + a.T) / 4.0 + np.eye(2) * rng.uniform(0.0, 0.2)  # a cluster's share of the information
+        g = rng.standard_normal(2)
+        z = np.array([g[0] / math.sqrt(W), g[1] / math.sqrt(Syy)])
+        lam, V = np.linalg.eigh(np.eye(2) - M)
+        want = V @ np.diag(lam ** -0.5) @ V.T @ z
+        got = _cr2_scores(g[:1], g[1:], np.array([M[0, 0] * W]), np.array([M[0, 1] * math.sqrt(W * Syy)]),
+                          np.array([M[1, 1] * Syy]), W, Syy)
+        assert np.allclose([got[0][0], got[1][0]], want)
+    # no leverage, no correction; equal eigenvalues take the degenerate branch
+    got = _cr2_scores(np.array([1.0]), np.array([2.0]), np.zeros(1), np.zeros(1), np.zeros(1), W, Syy)
+    assert np.allclose([got[0][0], got[1][0]], [1.0 / math.sqrt(W), 2.0 / math.sqrt(Syy)])
+
+
+def test_a_slope_resting_on_few_noisy_clusters_reports_an_uncertainty_that_covers_its_error():
+    """Each of 4 clusters along the face carries one common noise offset (correlated stereo noise), so the
+    slope rests on 4 values, whose noise the residuals of a 2-parameter fit understate, the end clusters'
+    most. With the leverage correction the Student-t interval that validity uses covers the error as
+    often as it should, within a few points (without it: 85 % for a nominal 95 %)."""
+    from appliance.pose.validity import student_t_multiplier
+
+    rng = np.random.default_rng(3)
+    draws = rng.random((64, 2))
+    centres = np.linspace(-400.0, 400.0, 4)
+    covered = []
+    for _ in range(1000):
+        y = np.repeat(centres, 40) + rng.uniform(-30.0, 30.0, 160)
+        x = 2000.0 + 0.05 * y + np.repeat(rng.normal(0.0, 4.0, 4), 40) + rng.normal(0.0, 0.5, 160)
+        fit = fit_face_line(x, y, np.full(x.size, 2000.0), inlier_mm=40.0, pair_draws=draws,
+                            clusters=np.repeat(np.arange(4), 40))
+        k = student_t_multiplier(2.0, 2.0 * fit.slope_dof - 1.0)
+        covered.append(abs(fit.b - 0.05) <= k * math.sqrt(fit.var_b))
+    assert 0.88 <= float(np.mean(covered)) <= 0.975  # nominal 0.954
