@@ -206,7 +206,8 @@ def _wls(x: np.ndarray, y: np.ndarray, w: np.ndarray, inl: np.ndarray) -> LineFi
 
 def _cluster_robust(fit: LineFit, x: np.ndarray, y: np.ndarray, w: np.ndarray, clusters: np.ndarray) -> LineFit:
     """The fit with the cluster-robust (sandwich) covariance where that is the larger: score sums per
-    noise cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal (centred coordinates)."""
+    noise cluster, (A'WA)^-1 meat (A'WA)^-1 with A'WA diagonal (centred coordinates), the larger of the
+    plain one (times nc / (nc - 2)) and the leverage-corrected one (``_cr2_scores``)."""
     inl = fit.inlier_mask
     if fit.n_inliers <= 8:
         return fit
