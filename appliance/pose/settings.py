@@ -218,9 +218,9 @@ class ValiditySettings(_Settings):
     min_edge_row_share: float = Field(
         0.4, ge=0, le=1,
         description="Share of the searched rows in which a side edge must be found, consistently with the other "
-                    "rows (0..1). Where a turned face's side wall is in view, the wall continues the face's depth "
-                    "and colour for a few pixels and the edge shows in only 40-50 % of the rows, yet at the "
-                    "catalogue width: 0.4 instead of 0.5 gave 0.1-0.8 points more availability on six splits "
+                    "rows (0..1). Where a turned face's side wall is in view beside the edge, the colour step "
+                    "against the wall is weak and only 40-50 % of the rows give a consistent colour edge, yet "
+                    "at the catalogue width: 0.4 instead of 0.5 gave 0.1-0.8 points more availability on six splits "
                     "and no valid result out of tolerance.")
     disagreement_sigmas: float = Field(
         3.0, gt=0, le=50, description="Independent estimates may also differ by this many combined sigmas "
