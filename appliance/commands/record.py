@@ -20,7 +20,6 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from appliance import registry
 from appliance.errors import ConfigError, InitialisationError, OperationError
 from appliance.recording import RequestLog, check_db3_path, requests_path
 
@@ -35,9 +34,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="take serial, resolution and fps from this configuration's camera options "
                         "(when its camera plugin is realsense)")
     p.add_argument("--serial", default=None, help="camera serial number (default: the first RealSense found)")
-    p.add_argument("--width-px", type=int, default=None, help="stream width, pixels (default 848)")
-    p.add_argument("--height-px", type=int, default=None, help="stream height, pixels (default 480)")
-    p.add_argument("--fps", type=int, default=None, help="frames per second (default 15)")
+    defaults = _live_options()()
+    p.add_argument("--width-px", type=int, default=None, help=f"stream width, pixels (default {defaults.width_px})")
+    p.add_argument("--height-px", type=int, default=None,
+                   help=f"stream height, pixels (default {defaults.height_px})")
+    p.add_argument("--fps", type=int, default=None, help=f"frames per second (default {defaults.fps})")
+
+
+def _live_options() -> type:
+    """The in-tree RealSense plugin's options model (``record`` drives librealsense itself): its
+    defaults and checks are ``record``'s, so a recording is made in the mode the service streams."""
+    from plugins.cameras.realsense import Options
+
+    return Options
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,10 +64,15 @@ class LiveRecording:
     wrong serial, unsupported mode) and leaves no files behind.
     """
 
-    def __init__(self, path: Path | str, serial: str | None = None, width_px: int = 848, height_px: int = 480,
-                 fps: int = 15) -> None:
+    def __init__(self, path: Path | str, serial: str | None = None, width_px: int | None = None,
+                 height_px: int | None = None, fps: int | None = None) -> None:
+        """Stream settings left out are the live camera plugin's defaults."""
         self.path = check_db3_path(path)
-        self.serial, self.width_px, self.height_px, self.fps = serial, width_px, height_px, fps
+        d = _live_options()()
+        self.serial = serial
+        self.width_px = d.width_px if width_px is None else width_px
+        self.height_px = d.height_px if height_px is None else height_px
+        self.fps = d.fps if fps is None else fps
         self.request_log: RequestLog | None = None
         self._pipe: Any = None
         self._rs: Any = None
@@ -130,7 +144,7 @@ def _camera_args(args: argparse.Namespace) -> dict[str, Any]:
         if getattr(args, key) is not None:
             opts[key] = getattr(args, key)
     # The live camera's own option model checks the values (ranges, types).
-    model = registry.load("cameras", "realsense").Options
+    model = _live_options()
     try:
         valid = model(**opts)
     except ValidationError as exc:

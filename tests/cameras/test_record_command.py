@@ -18,6 +18,26 @@ def test_record_is_a_subcommand():
     assert (args.command, args.seconds, args.fps) == ("record", 2.0, 30)
 
 
+def test_recording_defaults_are_the_live_cameras(tmp_path):
+    from plugins.cameras.realsense import Options
+
+    live = Options()
+    rec = LiveRecording(tmp_path / "x.db3")
+    assert (rec.width_px, rec.height_px, rec.fps) == (live.width_px, live.height_px, live.fps)
+    assert f"stream width, pixels (default {live.width_px})" in _record_help()
+    assert LiveRecording(tmp_path / "x.db3", width_px=1280, height_px=720).width_px == 1280
+
+
+def _record_help() -> str:
+    import argparse
+
+    from appliance.commands import record
+
+    p = argparse.ArgumentParser()
+    record.add_arguments(p)
+    return " ".join(p.format_help().split())
+
+
 @no_camera
 def test_no_camera_names_the_problem(tmp_path, capsys):
     out = tmp_path / "live.db3"
