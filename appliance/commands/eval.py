@@ -174,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
                     true_depth_mm=true.depth_mm if true else math.nan, true_yaw_deg=true.yaw_deg if true else math.nan,
                     ref_depth_mm=ref_depth, failed_checks=r.failed_checks,
                     ref=f"{ref.split}/{ref.scene_id}/{ref.im_id}",
-                    image_size=f"{sample.frame.intrinsics.width}x{sample.frame.intrinsics.height}")
+                    image_size=f"{sample.frame.intrinsics.width}x{sample.frame.intrinsics.height}",
+                    visible_fraction=_visible_fraction(target))
                 if r.valid and true is not None:
                     _score_pose(fs, r.pose, true, ct)
                     fs.sigma = r.uncertainty
@@ -201,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
             "by_type": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "carrier_type").items())},
             "by_depth": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "bucket").items())},
             "by_image_size": scoring.by_image_size(ss),
+            "by_visibility": scoring.by_visibility(ss),
             "targets": [{"target": t, "met": ok, "measured": v} for t, ok, v in scoring.targets(ss)],
         }
     summary["study"] = {"by_class": scoring.STUDY, "positioning_ms": scoring.STUDY_POSITIONING_MS,
@@ -219,6 +221,11 @@ def run(args: argparse.Namespace) -> int:
         for path in report.plots(scores, args.plots, labels):
             print(f"plot: {path}")
     return 0
+
+
+def _visible_fraction(target) -> float:
+    v = None if target is None else target.visible_fraction
+    return math.nan if v is None else float(v)
 
 
 def _score_pose(fs: scoring.FrameScore, pose, true, ct) -> None:

@@ -16,6 +16,7 @@ DEPTH_BUCKETS_MM = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
 PERTURBATION_CLASSES = ((0.25, "≤ ±5 cm / ±2.5°"), (0.5, "≤ ±10 cm / ±5°"), (1.0, "≤ ±20 cm / ±10°"))
 OUTSIDE_CLASS = "outside the envelope"
 ENVELOPE = (200.0, 200.0, 10.0)
+VISIBLE_SHARE = 0.9  # a target with at least this BOP visib_fract counts as in full view
 
 
 def face_plane_points(uv: np.ndarray, intr: CameraIntrinsics, model_to_camera: RigidTransform) -> np.ndarray:
@@ -63,7 +64,7 @@ def visibility_bucket(visible_fraction: float | None) -> str | None:
     """BOP ``visib_fract`` of the target in three buckets (None when the dataset has none)."""
     if visible_fraction is None:
         return None
-    if visible_fraction >= 0.9:
+    if visible_fraction >= VISIBLE_SHARE:
         return "≥ 90 % visible"
     return "70–90 % visible" if visible_fraction >= 0.7 else "< 70 % visible"
 

@@ -47,7 +47,7 @@ def print_report(summary: dict, methods: list[str]) -> None:
             print("   ** ORACLE LANDMARKS, not the product: these figures test pose and validity in isolation **")
         print(_HEAD)
         print(_row("all", ms["all"]))
-        for section in ("by_class", "by_type", "by_depth", "by_image_size"):
+        for section in ("by_class", "by_type", "by_depth", "by_image_size", "by_visibility"):
             for k, s in ms.get(section, {}).items():
                 print(_row(k, s))
         lat = ms["all"]["latency_ms"]

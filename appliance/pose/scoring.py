@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from appliance.domain import Pose
+from appliance.landmarks.metrics import VISIBLE_SHARE
 
 CLASSES = ("exact", "0-5 cm", "0-10 cm", "0-20 cm")
 NO_CARRIER = "no carrier"
@@ -74,6 +75,7 @@ class FrameScore:
     refused_within: bool | None = None  # not valid, target present: was the pose it computed within tolerance?
     ref: str = ""              # split/scene_id/im_id, to find the frame again
     image_size: str = ""       # "640x480": the camera resolution, which sets how far a narrow face's yaw is certain
+    visible_fraction: float = math.nan  # the target's BOP visib_fract: how much of it is not hidden
 
     @property
     def frame_within(self) -> bool:
@@ -185,6 +187,20 @@ def by_image_size(scores: list[FrameScore]) -> dict[str, dict]:
 
     return {f"{k} {lo / 1000:.1f}-{hi / 1000:.1f} m": summarise(v)
             for k, v in sorted(sizes.items(), key=lambda kv: pixels(kv[0]))}
+
+
+def by_visibility(scores: list[FrameScore]) -> dict[str, dict]:
+    """Figures on the targets' frames (0.8-3.0 m) with a target, split into "visible" (at least 90 % of
+    it in view) and "occluded" (less): whether refusals come from distance or from something in front
+    (empty when the dataset gives no visibility)."""
+    lo, hi = TARGET_DEPTH_MM
+    seen = [s for s in scores if s.has_target and lo <= s.ref_depth_mm <= hi and math.isfinite(s.visible_fraction)]
+    if not seen:
+        return {}
+    span = f"{lo / 1000:.1f}-{hi / 1000:.1f} m"
+    parts = {f"visible {span}": [s for s in seen if s.visible_fraction >= VISIBLE_SHARE],
+             f"occluded {span}": [s for s in seen if s.visible_fraction < VISIBLE_SHARE]}
+    return {k: summarise(v) for k, v in parts.items() if v}
 
 
 def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:

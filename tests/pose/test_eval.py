@@ -40,6 +40,8 @@ def test_eval_runs_end_to_end_and_writes_predictions(tmp_path, capsys, catalogue
     assert ours["frames"] == 6 and 0.0 <= ours["false_valid_rate"] <= 1.0
     assert {"landmarks", "pose", "validity", "total", "pose+validity"} <= set(ours["latency_ms"])
     assert s["methods"]["ours"]["by_image_size"] == {}  # one resolution: nothing to compare
+    parts = s["methods"]["ours"]["by_visibility"]  # synth writes visib_fract, which eval reads
+    assert parts and set(parts) <= {"visible 0.8-3.0 m", "occluded 0.8-3.0 m"}
     assert (plots / "error_vs_distance.png").stat().st_size > 1000
     assert (plots / "error_vs_yaw.png").stat().st_size > 1000
 
@@ -120,6 +122,34 @@ def test_availability_per_camera_resolution_on_the_targets_frames(capsys):
         "by_image_size": sizes, "targets": []}}}
     print_report(summary, ["ours"])
     row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("640x480 0.8-3.0 m"))
+    assert row.split()[3:5] == ["2", "50.0%"]
+
+
+def test_availability_of_visible_and_occluded_targets_on_the_targets_frames(capsys):
+    from appliance.domain import Pose
+    from appliance.pose.report import print_report
+    from appliance.pose.scoring import FrameScore, by_visibility, summarise
+
+    def frame(visible, depth, valid, has_target=True):
+        return FrameScore(klass="exact", carrier_type="euro_pallet", bucket="", in_envelope=has_target,
+                          has_target=has_target, valid=valid, code="OK" if valid else "LOW_CONFIDENCE",
+                          ref_depth_mm=depth, visible_fraction=visible,
+                          error=Pose(0.1, 0.1, 0.01) if valid else None, within=(True, True, True) if valid else None)
+
+    frames = [frame(1.0, 1200.0, True), frame(0.9, 2500.0, False), frame(0.95, 2000.0, True),
+              frame(0.4, 1500.0, False), frame(0.89, 1000.0, True),
+              frame(1.0, 3300.0, True),                            # beyond the targets' 3.0 m: left out
+              frame(float("nan"), 2000.0, False, has_target=False)]  # no carrier: no visibility
+    parts = by_visibility(frames)
+    assert list(parts) == ["visible 0.8-3.0 m", "occluded 0.8-3.0 m"]
+    assert [v["frames"] for v in parts.values()] == [3, 2]
+    assert parts["visible 0.8-3.0 m"]["availability"] == 2 / 3 and parts["occluded 0.8-3.0 m"]["availability"] == 0.5
+    assert by_visibility([frame(float("nan"), 1200.0, True)]) == {}  # a dataset without visib_fract
+    summary = {"dataset": "d", "frames": 7, "methods": {"ours": {
+        "landmarks": "onnx", "all": summarise(frames), "by_class": {}, "by_type": {}, "by_depth": {},
+        "by_image_size": {}, "by_visibility": parts, "targets": []}}}
+    print_report(summary, ["ours"])
+    row = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("occluded 0.8-3.0 m"))
     assert row.split()[3:5] == ["2", "50.0%"]
 
 
