@@ -41,14 +41,16 @@ class Pacer:
     def wait(self, interval_s: float, deadline: float) -> bool:
         """Sleep until the next frame is due (``interval_s`` after the last one).
 
-        False when the deadline comes first; call again for the same frame.
+        False when it is due only after the deadline; call again for the same frame. A frame that
+        is already due is delivered even when the deadline has passed: the source's own work for
+        it (rendering, reading) made it late, and a slow source is not a missing frame.
         """
         now = time.monotonic()
         if self._pending_due is None:
             last = self._last_due
             self._pending_due = now if last is None else max(last + max(interval_s, 0.0), now)
         due = self._pending_due
-        if due > deadline:
+        if due > deadline and due > now:
             time.sleep(max(0.0, deadline - now))
             return False
         if due > now:

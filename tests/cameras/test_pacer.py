@@ -41,3 +41,17 @@ def test_sleep_until_near_due_stops_at_the_deadline():
     t0 = time.monotonic()
     pacer.sleep_until_near_due(2.0, 0.0, t0 + 0.05)
     assert time.monotonic() - t0 < 0.5
+
+
+def test_a_frame_already_due_is_delivered_though_rendering_it_overran_the_deadline():
+    # A synthetic or replayed source renders or reads the frame before it paces it; on a loaded
+    # machine that work may outlast the caller's deadline. The frame is then late, not missing:
+    # reporting "not due" would fault a camera that is only slow.
+    pacer = Pacer()
+    pacer.wait(0.0, time.monotonic() + 1.0)
+    deadline = time.monotonic() + 0.01
+    time.sleep(0.05)  # the source's own work for the next frame
+    assert pacer.wait(0.02, deadline)
+    t0 = time.monotonic()
+    assert not pacer.wait(0.5, t0 + 0.01)  # the next one is not due before its deadline: that is a timeout
+    assert time.monotonic() - t0 < 0.2
