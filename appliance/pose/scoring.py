@@ -171,6 +171,7 @@ def group(scores: list[FrameScore], key: str) -> dict[str, list[FrameScore]]:
 
 
 TARGET_DEPTH_MM = (800.0, 3000.0)
+TARGET_SPAN = f"{TARGET_DEPTH_MM[0] / 1000:.1f}-{TARGET_DEPTH_MM[1] / 1000:.1f} m"  # "0.8-3.0 m", in row names
 
 
 def by_image_size(scores: list[FrameScore]) -> dict[str, dict]:
@@ -185,7 +186,7 @@ def by_image_size(scores: list[FrameScore]) -> dict[str, dict]:
         w, _, h = size.partition("x")
         return int(w) * int(h) if w.isdigit() and h.isdigit() else 0
 
-    return {f"{k} {lo / 1000:.1f}-{hi / 1000:.1f} m": summarise(v)
+    return {f"{k} {TARGET_SPAN}": summarise(v)
             for k, v in sorted(sizes.items(), key=lambda kv: pixels(kv[0]))}
 
 
@@ -197,9 +198,8 @@ def by_visibility(scores: list[FrameScore]) -> dict[str, dict]:
     seen = [s for s in scores if s.has_target and lo <= s.ref_depth_mm <= hi and math.isfinite(s.visible_fraction)]
     if not seen:
         return {}
-    span = f"{lo / 1000:.1f}-{hi / 1000:.1f} m"
-    parts = {f"visible {span}": [s for s in seen if s.visible_fraction >= VISIBLE_SHARE],
-             f"occluded {span}": [s for s in seen if s.visible_fraction < VISIBLE_SHARE]}
+    parts = {f"visible {TARGET_SPAN}": [s for s in seen if s.visible_fraction >= VISIBLE_SHARE],
+             f"occluded {TARGET_SPAN}": [s for s in seen if s.visible_fraction < VISIBLE_SHARE]}
     return {k: summarise(v) for k, v in parts.items() if v}
 
 
