@@ -36,6 +36,7 @@ class EdgeFit:
     rows_searched: int   # rows searched (inside the image vertically)
     colour_rows: int     # rows whose edge came from colour (sub-pixel)
     hidden_rows: int = 0  # rows whose predicted edge lies outside the image or behind something nearer
+    side_view_mm: float = 0.0  # how far beyond it the carrier's side is in view (``with_side_in_view``), mm
 
     @property
     def share(self) -> float:
@@ -187,6 +188,39 @@ def refine_edges(
         values = [s_col_l[i] for i in colour_rows] if use_colour else [s_depth_l[i] for i in depth_rows]
         out.append(_robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden))
     return out[0], out[1]
+
+
+def side_in_view_mm(edge_s_mm: float, outward: int, normal_xy: np.ndarray, rho: float, camera_xy: np.ndarray,
+                    length_mm: float) -> float:
+    """How far beyond a side edge, along the face plane, the camera sees that side of the carrier: the
+    side's back end (``length_mm`` behind the face) seen along its viewing ray lands on the face plane
+    this far outward of the edge. 0 where the camera is not outward of the side's plane. ``outward``:
+    +1 for the left edge (model +y), -1 for the right one."""
+    t = tangent(normal_xy)
+    camera_s = float(camera_xy[0] * t[0] + camera_xy[1] * t[1])
+    distance = rho - float(camera_xy[0] * normal_xy[0] + camera_xy[1] * normal_xy[1])  # camera to face plane
+    gap = (camera_s - edge_s_mm) * outward
+    if not (gap > 0 and distance > 0 and length_mm > 0):
+        return 0.0
+    return gap * length_mm / (distance + length_mm)
+
+
+def with_side_in_view(e: EdgeFit | None, outward: int, normal_xy: np.ndarray, rho: float, camera_xy: np.ndarray,
+                      length_mm: float, mm_per_px: float, max_bias_px: float) -> EdgeFit | None:
+    """The edge with the bias that its side of the carrier in view can give it added to its uncertainty.
+
+    The side continues the face's colour and, over the stereo edge fattening, its depth, so the edge
+    found lies between the face's corner and ``max_bias_px`` (or the side's visible width, if smaller)
+    outside it: on synthetic frames such edges lie 0.8 px outward on average and up to 3.9 px, three
+    standard deviations out ten times as often as the others. Half that bound is added in quadrature."""
+    if e is None or not math.isfinite(e.s_mm):
+        return e
+    side_mm = side_in_view_mm(e.s_mm, outward, normal_xy, rho, camera_xy, length_mm)
+    if not side_mm > 0:
+        return e
+    bias_mm = min(side_mm, max_bias_px * mm_per_px)
+    return EdgeFit(e.s_mm, math.hypot(e.sigma_mm, 0.5 * bias_mm), e.rows, e.rows_searched, e.colour_rows,
+                   e.hidden_rows, side_mm)
 
 
 def _robust_edge(s: list[float], mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,

@@ -27,7 +27,7 @@ import numpy as np
 from appliance.catalogue import CarrierType
 from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
-from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent
+from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, side_in_view_mm, tangent, with_side_in_view
 from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_model, homography
 from appliance.pose.fuse import Fused, fuse
 from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels
@@ -187,6 +187,9 @@ class PoseEstimator:
                                 colour_search_px=s.edge_colour_search_px, min_colour_step=s.edge_min_colour_step,
                                 sigma_floor_px=s.edge_sigma_floor_px, max_rows=s.edge_max_rows)
             est.left, est.right = refine_edges(frame, view, fm, H, normal, rho, mm_px, params)
+            if s.edge_side_view_px > 0:
+                side = (normal, rho, view.centre[:2], carrier.length_mm, mm_px, s.edge_side_view_px)
+                est.left, est.right = with_side_in_view(est.left, 1, *side), with_side_in_view(est.right, -1, *side)
         good_l = edge_confirmed(est.left, self.validity)
         good_r = edge_confirmed(est.right, self.validity)
         if good_l and good_r:

@@ -2,7 +2,7 @@
 
 The plane gives the face's line seen from above with a covariance; the side edges give
 where along that line the face sits. The carrier origin is the point of the line midway
-between the edges. Uncertainty propagates to first order:
+between the edges (weighed towards the surer one, with the catalogue width). Uncertainty propagates to first order:
 
 - depth: the line's depth at the origin's lateral position (intercept and slope terms),
   plus the lateral error times sin(yaw);
@@ -42,8 +42,7 @@ class Fused:
 def fuse(line: LineFit, normal: np.ndarray, rho: float, width_mm: float, camera_centre: np.ndarray,
          left: EdgeFit | None, right: EdgeFit | None, landmark_s: float, landmark_sigma_mm: float) -> Fused:
     if left is not None and right is not None:
-        s_c = 0.5 * (left.s_mm + right.s_mm)
-        var_s = 0.25 * (left.sigma_mm ** 2 + right.sigma_mm ** 2)
+        s_c, var_s = _centre_of_two_edges(left, right, width_mm)
         source = "edges"
     elif left is not None:
         s_c = left.s_mm - width_mm / 2.0
@@ -67,3 +66,18 @@ def fuse(line: LineFit, normal: np.ndarray, rho: float, width_mm: float, camera_
     pose = Pose(X, Y, math.degrees(psi))
     sigma = Pose(math.sqrt(var_x), math.sqrt(var_y), math.degrees(line.sigma_yaw_rad))
     return Fused(pose, sigma, source, s_c)
+
+
+def _centre_of_two_edges(left: EdgeFit, right: EdgeFit, width_mm: float) -> tuple[float, float]:
+    """Centre of the face and its variance from both edges and the catalogue width (spread WIDTH_SIGMA_MM).
+
+    Each edge with the catalogue width places the centre (a = left - w/2, b = right + w/2); the true
+    width's deviation moves them in opposite directions, so the two are correlated, and the best
+    linear unbiased estimate weighs them by the inverse of that covariance. With equally good edges it
+    is their midpoint; where one edge is much less certain (its side of the carrier in view beyond it)
+    the centre follows the other edge and the catalogue width rather than averaging in the worse one."""
+    k = (WIDTH_SIGMA_MM / 2.0) ** 2
+    va, vb, cov = left.sigma_mm ** 2 + k, right.sigma_mm ** 2 + k, -k
+    den = va + vb - 2.0 * cov
+    a, b = left.s_mm - width_mm / 2.0, right.s_mm + width_mm / 2.0
+    return ((vb - cov) * a + (va - cov) * b) / den, (va * vb - cov * cov) / den

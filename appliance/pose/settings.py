@@ -84,6 +84,13 @@ class PoseSettings(_Settings):
     edge_sigma_floor_px: float = Field(
         0.35, ge=0, le=5, description="Uncertainty an edge keeps however many rows agree (systematic edge bias), pixels.")
     edge_max_rows: int = Field(24, ge=3, le=1000, description="At most this many image rows are searched per edge.")
+    edge_side_view_px: float = Field(
+        4.0, ge=0, le=20,
+        description="Where the camera sees the carrier's side beyond a face edge (it is outward of that side), the "
+                    "edge found can lie up to this many pixels outside the face's corner: the side continues the "
+                    "face's colour, and the stereo edge fattening (up to 3 px) carries the face's depth onto it. "
+                    "Half of the smaller of this and the side's visible width is added to that edge's uncertainty. "
+                    "0: not accounted for.")
     uncertainty_scale: float = Field(
         1.5, ge=1, le=10,
         description="The reported one-sigma uncertainties are the propagated ones times this factor, for error "
