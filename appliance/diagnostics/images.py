@@ -21,6 +21,7 @@ import logging
 import math
 import os
 import re
+import textwrap
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -183,13 +184,29 @@ def annotate(job: ImageJob) -> np.ndarray:
         "measured " + (_pose_text(measured) + ("" if result.valid else "  (not valid)")
                        if measured is not None else "-"),
     ]
-    if result.detail:
-        lines.append(result.detail[:90])
+    lines += detail_lines(result.detail, w)
     cv2.rectangle(image, (0, 0), (w, 16 * len(lines) + 6), (0, 0, 0), -1)
     for i, text in enumerate(lines):
         colour = (_GREEN if result.valid else _RED) if i == 1 else _WHITE
         cv2.putText(image, text, (6, 16 * (i + 1)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
     return image
+
+
+# The caption's font (HERSHEY_SIMPLEX at 0.45) takes 6-7 px a character.
+CAPTION_CHAR_PX = 7
+DETAIL_MAX_LINES = 3
+
+
+def detail_lines(detail: str, width_px: int) -> list[str]:
+    """The result's detail wrapped to the image width, at most DETAIL_MAX_LINES lines; cut with "..."
+    where longer. The reason a check failed is often at the end (which side of the carrier was in view)."""
+    if not detail:
+        return []
+    lines = textwrap.wrap(detail, width=max(30, (width_px - 12) // CAPTION_CHAR_PX))
+    if len(lines) > DETAIL_MAX_LINES:
+        lines = lines[:DETAIL_MAX_LINES]
+        lines[-1] = lines[-1][:-3] + "..."
+    return lines
 
 
 def _pose_text(pose: Pose) -> str:

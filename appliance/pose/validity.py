@@ -230,7 +230,8 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
                                  ("offset", sigma.offset_mm, tol[1], "mm", u),
                                  ("yaw", sigma.yaw_deg, tol[2], "deg", u_yaw)):
         if not (k * sd <= t):
-            fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}")
+            fail(f"{name}_uncertainty", f"{name} uncertainty {sd:.2f} {unit} x {k:.2f} > tolerance {t:.2f} {unit}"
+                 + (_sides_in_view(est) if name == "offset" else ""))
     if len(edges) == 2:
         # Two edges whose distance differs from the catalogue width: one of them is off, and the
         # centre with it by half the difference, whatever the edges' own row scatter says.
@@ -263,3 +264,10 @@ def judge(est: PoseEstimate, landmarks: Landmarks, expected: Pose, v: ValiditySe
                        f"expected pose (envelope ±{envelope.depth_mm:g} mm, ±{envelope.offset_mm:g} mm, "
                        f"±{envelope.yaw_deg:g} deg)", ("envelope",))
     return Verdict(ResultCode.OK, confidence, "")
+
+
+def _sides_in_view(est: PoseEstimate) -> str:
+    """Why an edge is less sure than its rows' scatter: the carrier's side in view beyond it."""
+    seen = [f"{name} side {e.side_view_mm:.0f} mm" for name, e in (("left", est.left), ("right", est.right))
+            if e is not None and e.side_view_mm > 0]
+    return f" (in view beyond the edge: {', '.join(seen)})" if seen else ""

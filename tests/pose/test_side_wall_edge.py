@@ -102,3 +102,5 @@ def test_a_single_edge_with_its_side_in_view_does_not_give_a_valid_pose_that_is_
     trace, error = run(PoseSettings())
     assert trace.estimate.right.side_view_mm > 5.0
     assert not trace.result.valid, f"VALID with offset error {error.offset_mm:.1f} mm"
+    assert "offset_uncertainty" in trace.result.failed_checks
+    assert "in view beyond the edge: right side" in trace.result.detail  # what the diagnostic image says why

@@ -13,7 +13,8 @@ from appliance.catalogue import load_catalogue
 from appliance.config import EnvelopeSettings, MountingSettings
 from appliance.diagnostics import metrics
 from appliance.diagnostics.http import StatusServer
-from appliance.diagnostics.images import AnnotatedImageRing, ImageJob, annotate, region_of_interest
+from appliance.diagnostics.images import (CAPTION_CHAR_PX, DETAIL_MAX_LINES, AnnotatedImageRing, ImageJob, annotate,
+                                         detail_lines, region_of_interest)
 from appliance.diagnostics.stats import ServiceStats
 from appliance.domain import DetectionRequest, DetectionResult, Landmarks, Pose, ResultCode, RGBDFrame
 from appliance.geometry import CameraIntrinsics, project_landmarks
@@ -166,6 +167,17 @@ def test_annotate_draws_outline_landmarks_and_caption():
     mid = np.round((tl + tr) / 2).astype(int)
     patch = image[mid[1] - 2:mid[1] + 3, mid[0] - 2:mid[0] + 3].reshape(-1, 3)
     assert any((p[1] > 150 and p[0] < 60 and p[2] < 60) for p in patch)
+
+
+def test_a_long_detail_is_wrapped_to_the_image_not_cut_at_its_reason():
+    detail = ("offset uncertainty 6.57 mm x 3.00 > tolerance 8.67 mm (in view beyond the edge: right side 8 mm); "
+              "depth coverage 0.21 < 0.30")
+    lines = detail_lines(detail, 640)
+    assert 1 < len(lines) <= DETAIL_MAX_LINES and " ".join(lines) == detail
+    assert all(len(line) * CAPTION_CHAR_PX <= 640 - 12 for line in lines)
+    cut = detail_lines(detail * 4, 640)
+    assert len(cut) == DETAIL_MAX_LINES and cut[-1].endswith("...")
+    assert detail_lines("", 640) == []
 
 
 async def test_image_ring_keeps_only_the_newest_and_never_half_written(tmp_path):
