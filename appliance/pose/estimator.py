@@ -27,7 +27,7 @@ import numpy as np
 from appliance.catalogue import CarrierType
 from appliance.domain import Landmarks, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
-from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, side_in_view_mm, tangent, with_side_in_view
+from appliance.pose.edges import EdgeFit, EdgeParams, refine_edges, tangent, with_side_in_view
 from appliance.pose.face import FaceModel, ViewGeometry, apply_h_grid, face_model, homography
 from appliance.pose.fuse import Fused, fuse
 from appliance.pose.neighbours import Neighbour, find_neighbours, solid_levels

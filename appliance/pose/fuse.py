@@ -2,7 +2,8 @@
 
 The plane gives the face's line seen from above with a covariance; the side edges give
 where along that line the face sits. The carrier origin is the point of the line midway
-between the edges (weighed towards the surer one, with the catalogue width). Uncertainty propagates to first order:
+between the edges (weighed towards the surer one, with the catalogue width). Uncertainty
+propagates to first order:
 
 - depth: the line's depth at the origin's lateral position (intercept and slope terms),
   plus the lateral error times sin(yaw);
