@@ -3,7 +3,7 @@
 Each frame carries the dataset's camera mounting (``vehicle_from_camera``)
 and a frame number that is the image's position in the folder (unique across
 scenes and splits); ``ground_truth_for(frame_number)`` gives its carriers,
-request and target landmarks.
+request and target landmarks. An image that cannot be read is skipped, with one warning.
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ class DatasetCamera(CameraSource):
         self._gt = GroundTruthStore()
         self._open = False
         self._ended = False
+        self._unreadable: set[int] = set()  # images already warned about
         self.loops = 0
 
     async def open(self) -> None:
@@ -72,6 +73,7 @@ class DatasetCamera(CameraSource):
             raise InitialisationError(f"camera {self.key}: {where}{o.path} holds no images")
         with self._lock:
             self._reader, self._refs, self._next, self._ended = reader, refs, 0, False
+            self._unreadable.clear()
             self._pacer.reset()
             self._open = True
         log.info("dataset camera: %d images from %s%s", len(refs), o.path, f" ({o.split})" if o.split else "")
@@ -114,26 +116,35 @@ class DatasetCamera(CameraSource):
         return frame
 
     def _load_next(self) -> RGBDFrame:
+        """The next readable image. An unreadable one (a corrupt or missing file) is skipped with one
+        warning: faulting on it would reopen the folder and stop at the same image on every pass."""
         assert self._reader is not None
-        if self._next >= len(self._refs):
-            if not self.options.loop:
-                self._ended = True
-                raise OperationError(f"camera {self.key}: {self.options.path}: all {len(self._refs)} images "
-                                     f"delivered (loop is off)")
-            self._next = 0
-            self.loops += 1
-        index = self._next
-        ref = self._refs[index]
-        try:
-            sample = self._reader.load(ref)
-        except ApplianceError as exc:
-            raise OperationError(f"camera {self.key}: image {ref.split}/{ref.scene_id:06d}/{ref.im_id:06d}: "
-                                 f"{exc}") from exc
-        self._next += 1
-        frame = sample.frame
-        frame.frame_number = index
-        self._gt.put(FrameGroundTruth.from_sample(index, self._timestamp_ms(index), sample))
-        return frame
+        last_error = None
+        for _ in range(len(self._refs)):
+            if self._next >= len(self._refs):
+                if not self.options.loop:
+                    self._ended = True
+                    raise OperationError(f"camera {self.key}: {self.options.path}: all {len(self._refs)} images "
+                                         f"delivered (loop is off)")
+                self._next = 0
+                self.loops += 1
+            index = self._next
+            ref = self._refs[index]
+            self._next += 1
+            try:
+                sample = self._reader.load(ref)
+            except ApplianceError as exc:
+                last_error = f"image {ref.split}/{ref.scene_id:06d}/{ref.im_id:06d}: {exc}"
+                if index not in self._unreadable:
+                    self._unreadable.add(index)
+                    log.warning("camera %s: %s; skipped", self.key, last_error)
+                continue
+            frame = sample.frame
+            frame.frame_number = index
+            self._gt.put(FrameGroundTruth.from_sample(index, self._timestamp_ms(index), sample))
+            return frame
+        raise OperationError(f"camera {self.key}: {self.options.path}: no image of {len(self._refs)} tried can be "
+                             f"read; the last: {last_error}")
 
     def _timestamp_ms(self, index: int) -> float:
         fps = self.options.fps

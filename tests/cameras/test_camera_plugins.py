@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -183,6 +184,26 @@ async def test_dataset_broken_image_is_an_operation_error(tmp_path, catalogue):
     async with cls(cls.Options(path=root)) as cam:
         with pytest.raises(OperationError, match=r"depth/000000\.png: missing or not a readable image"):
             await cam.frame_after(0.0, 5.0)
+
+
+async def test_dataset_skips_an_unreadable_image_with_one_warning_and_goes_on(tmp_path, catalogue, caplog):
+    # the service must keep answering from the other images, not fault on the same one at every pass
+    root = tmp_path / "set"
+    with DatasetWriter(root, catalogue) as w:
+        for k, s in enumerate(make_samples(catalogue, 3, 64, 48)):
+            w.add("test", 0, k, s.frame, s.vehicle_from_camera, [], None)
+    (root / "test" / "000000" / "rgb" / "000001.png").write_bytes(b"not a png")
+    cls = registry.load("cameras", "dataset")
+    with caplog.at_level(logging.WARNING, logger="plugins.cameras.dataset"):
+        async with cls(cls.Options(path=root)) as cam:
+            numbers, t = [], 0.0
+            for _ in range(5):
+                frame = await cam.frame_after(t, 5.0)
+                numbers.append(frame.frame_number)
+                t = frame.timestamp_s
+    assert numbers == [0, 2, 0, 2, 0]
+    warned = [r.getMessage() for r in caplog.records if "skipped" in r.getMessage()]
+    assert len(warned) == 1 and "test/000000/000001" in warned[0] and "rgb/000001.png" in warned[0]
 
 
 @pytest.mark.parametrize("key", KINDS + ["realsense"])
