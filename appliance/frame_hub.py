@@ -35,6 +35,7 @@ class FrameHub:
         self.latest: RGBDFrame | None = None
         self.frames = 0
         self.faults = 0
+        self.failed_starts = 0  # opens in a row that gave no frame (reset by the next frame)
         self.last_error = ""
         self._streaming = False
         # (after_s, future) of requests waiting for a frame; resolved in the same loop turn it arrives
@@ -103,6 +104,8 @@ class FrameHub:
                     raise
                 except Exception as exc:  # any camera failure: mark down, reopen
                     reason = str(exc) or type(exc).__name__
+                    if not self._streaming:
+                        self.failed_starts += 1
                     await self._down(reason)
                     if not was_down_logged:
                         log.error("camera %s fault: %s; reconnecting with backoff (repeats not logged)",
@@ -118,6 +121,7 @@ class FrameHub:
     async def _publish(self, frame: RGBDFrame) -> None:
         self.latest = frame
         self.frames += 1
+        self.failed_starts = 0
         self._streaming = True
         self._first_frame.set()
         if self._waiters:

@@ -37,6 +37,11 @@ def with_loopback_plc(config: AppConfig, port: int, **overrides: Any) -> AppConf
     return config.model_copy(update={"plc": config.plc.model_copy(update={"options": options})})
 
 
+# Before READY, a camera whose opening failed this many times in a row ends the start-up: the
+# loopback runs (demo, bench, tests) read files or render frames, which do not come right by waiting.
+GIVE_UP_AFTER_FAILED_STARTS = 3
+
+
 @contextlib.asynccontextmanager
 async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.0,
                              **service_kwargs: Any) -> AsyncIterator[tuple[Service, PlcSide]]:
@@ -69,9 +74,15 @@ async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.
             block = await side.next_response(0.1)
             if block.status & StatusBits.READY:
                 break
+            hub = service.hub
+            if hub.frames == 0 and hub.failed_starts >= GIVE_UP_AFTER_FAILED_STARTS:
+                # a recording or dataset that cannot be opened will not open on the next try either
+                raise InitialisationError(f"the camera did not start ({hub.failed_starts} tries): "
+                                          f"{hub.last_error}")
             if time.monotonic() > deadline:
                 raise InitialisationError(f"the appliance did not become READY within {ready_timeout_s:.0f} s "
-                                          f"(status {service.status()['fault']})")
+                                          f"(status {service.status()['fault']}"
+                                          + (f"; camera: {hub.last_error}" if hub.last_error else "") + ")")
         yield service, side
     finally:
         # The end that is a client leaves first, so the server never drops a live session.

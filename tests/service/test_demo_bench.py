@@ -94,3 +94,24 @@ def test_demo_asks_no_continuous_request_that_would_outlast_the_approach():
     assert first_frame_asked(30, 0.5) == 40                  # 9 left: wait for the next approach
     assert first_frame_asked(36, 0.0) == 36                  # a single shot needs two frames left
     assert first_frame_asked(38, 0.0) == 40
+
+
+async def test_a_recording_that_cannot_be_played_ends_the_start_naming_why(tmp_path):
+    # bench and demo start the service on loopback and wait for READY: a file that cannot be played
+    # never becomes READY, and waiting out the whole start-up timeout would only hide the reason
+    import time
+
+    from appliance.errors import InitialisationError
+    from appliance.loopback import loopback_appliance
+    from service_parts import make_config
+
+    junk = tmp_path / "junk.db3"
+    junk.write_bytes(bytes(range(256)) * 16)
+    cfg = make_config()
+    cfg = cfg.model_copy(update={"camera": cfg.camera.model_copy(
+        update={"options": cfg.camera.options.model_copy(update={"path": junk})})})
+    started = time.monotonic()
+    with pytest.raises(InitialisationError, match=r"the camera did not start \(3 tries\): .*junk\.db3.*cannot play"):
+        async with loopback_appliance(cfg):
+            pass
+    assert time.monotonic() - started < 30
