@@ -23,6 +23,8 @@ from appliance.domain import Pose, RGBDFrame
 from appliance.errors import DatasetError
 from appliance.geometry import CameraIntrinsics, RigidTransform, pose_from_model_to_camera
 
+ROTATION_TOLERANCE = 1e-3  # BOP files round their matrices; anything farther off is not a rotation
+
 
 class CarrierInView:
     """Behaviour shared by the carriers of a dataset frame and of a recorded frame (``model_to_camera``)."""
@@ -111,6 +113,40 @@ def _floats(value: Any, n: int, where: str) -> list[float]:
     return out
 
 
+def _rotation(value: Any, where: str) -> list[float]:
+    """A row-major 3x3 rotation: orthonormal (to rounding in the file) and right-handed."""
+    R9 = _floats(value, 9, where)
+    R = np.asarray(R9).reshape(3, 3)
+    if not (np.allclose(R @ R.T, np.eye(3), atol=ROTATION_TOLERANCE)
+            and abs(np.linalg.det(R) - 1.0) <= ROTATION_TOLERANCE):
+        raise DatasetError(f"{where}: [{', '.join(f'{v:.4g}' for v in R9)}] is not a rotation matrix "
+                           "(orthonormal with determinant +1)")
+    return R9
+
+
+def _intrinsics(value: Any, width: int, height: int, where: str) -> CameraIntrinsics:
+    K = _floats(value, 9, where)
+    if not (K[0] > 0 and K[4] > 0):
+        raise DatasetError(f"{where}: focal lengths fx {K[0]:g} and fy {K[4]:g} must be positive")
+    return CameraIntrinsics.from_cam_K(K, width, height)
+
+
+def _number(value: Any, where: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"{where}: {value!r} is not a number") from exc
+    if not math.isfinite(out):
+        raise DatasetError(f"{where}: {value!r} is not a finite number")
+    return out
+
+
+def _im_ids(keys: set[str]) -> str:
+    """``keys`` as a short list for a message ("" when empty)."""
+    keys = sorted(keys, key=lambda k: (len(k), k))
+    return ", ".join(keys[:5]) + (f" and {len(keys) - 5} more" if len(keys) > 5 else "")
+
+
 class DatasetReader:
     """Reads a dataset folder; every problem is a DatasetError naming the file and key."""
 
@@ -173,6 +209,12 @@ class DatasetReader:
             for name in ("camera", "gt", "request", "gt_info"):
                 if not isinstance(scene[name], dict):
                     raise DatasetError(f"{d}: {name} file must hold an object keyed by im_id")
+            # scene_camera.json lists the images: one that only the other files name would be left out unseen
+            for name, file in (("gt", "scene_gt.json"), ("request", "scene_request.json")):
+                if missing := _im_ids(scene[name].keys() - scene["camera"].keys()):
+                    raise DatasetError(f"{d / 'scene_camera.json'}: no entry for image {missing} (listed in {file})")
+            if missing := _im_ids(scene["camera"].keys() - scene["gt"].keys()):
+                raise DatasetError(f"{d / 'scene_gt.json'}: no entry for image {missing} ([] when no carrier is in view)")
             if len(self._scene_cache) > 64:
                 self._scene_cache.clear()
             self._scene_cache[key] = scene
@@ -190,28 +232,36 @@ class DatasetReader:
             width, height = int(cam["width"]), int(cam["height"])
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{where}: needs integer width and height") from exc
-        intr = CameraIntrinsics.from_cam_K(_floats(cam.get("cam_K"), 9, f"{where}.cam_K"), width, height)
-        depth_scale = float(cam.get("depth_scale", 1.0))
-        if not (depth_scale > 0 and math.isfinite(depth_scale)):
+        if width < 1 or height < 1:
+            raise DatasetError(f"{where}: width and height must be positive, got {width}x{height}")
+        intr = _intrinsics(cam.get("cam_K"), width, height, f"{where}.cam_K")
+        depth_scale = _number(cam.get("depth_scale", 1.0), f"{where}.depth_scale")
+        if not depth_scale > 0:
             raise DatasetError(f"{where}.depth_scale: must be a positive number")
-        w2c = RigidTransform.from_bop(_floats(cam.get("cam_R_w2c"), 9, f"{where}.cam_R_w2c"),
+        w2c = RigidTransform.from_bop(_rotation(cam.get("cam_R_w2c"), f"{where}.cam_R_w2c"),
                                       _floats(cam.get("cam_t_w2c"), 3, f"{where}.cam_t_w2c"))
         color, depth = self._images(d, ref.im_id, width, height)
         frame = RGBDFrame(color, depth, intr, depth_scale, 0.0, ref.im_id, w2c.inverse())
 
         carriers = []
         infos = scene["gt_info"].get(k, [])
-        for i, g in enumerate(scene["gt"].get(k, [])):
+        gts = scene["gt"][k]
+        if not isinstance(gts, list):
+            raise DatasetError(f"{d / 'scene_gt.json'}: {k}: expected a list of carriers ([] for none)")
+        for i, g in enumerate(gts):
             gw = f"{d / 'scene_gt.json'}: {k}[{i}]"
-            if not isinstance(g, dict) or "obj_id" not in g:
-                raise DatasetError(f"{gw}: needs obj_id, cam_R_m2c, cam_t_m2c")
-            ct = self.obj_types.get(int(g["obj_id"]))
+            obj_id = g.get("obj_id") if isinstance(g, dict) else None
+            if not isinstance(obj_id, int) or isinstance(obj_id, bool):
+                raise DatasetError(f"{gw}: needs an integer obj_id, cam_R_m2c, cam_t_m2c")
+            ct = self.obj_types.get(obj_id)
             if ct is None:
-                raise DatasetError(f"{gw}: obj_id {g['obj_id']} is not listed in carriers.json")
-            m2c = RigidTransform.from_bop(_floats(g.get("cam_R_m2c"), 9, f"{gw}.cam_R_m2c"),
+                raise DatasetError(f"{gw}: obj_id {obj_id} is not listed in carriers.json")
+            m2c = RigidTransform.from_bop(_rotation(g.get("cam_R_m2c"), f"{gw}.cam_R_m2c"),
                                           _floats(g.get("cam_t_m2c"), 3, f"{gw}.cam_t_m2c"))
             vis = infos[i].get("visib_fract") if i < len(infos) and isinstance(infos[i], dict) else None
-            carriers.append(GroundTruthCarrier(ct, m2c, int(g["obj_id"]), None if vis is None else float(vis)))
+            if vis is not None:
+                vis = _number(vis, f"{d / 'scene_gt_info.json'}: {k}[{i}].visib_fract")
+            carriers.append(GroundTruthCarrier(ct, m2c, obj_id, vis))
 
         request = None
         r = scene["request"].get(k)
@@ -219,12 +269,19 @@ class DatasetReader:
             rw = f"{d / 'scene_request.json'}: {k}"
             try:
                 exp = r["expected"]
-                expected = Pose(float(exp["depth_mm"]), float(exp["offset_mm"]), float(exp["yaw_deg"]))
+                expected = Pose(*(_number(exp[key], f"{rw}.expected.{key}")
+                                  for key in ("depth_mm", "offset_mm", "yaw_deg")))
                 name = str(r["carrier_type"])
                 target = r.get("target")
-            except (KeyError, TypeError, ValueError) as exc:
+            except (KeyError, TypeError) as exc:
                 raise DatasetError(f"{rw}: needs carrier_type, expected {{depth_mm, offset_mm, yaw_deg}}, target") from exc
-            if target is not None and not (isinstance(target, int) and 0 <= target < len(carriers)):
+            if not expected.depth_mm > 0:
+                raise DatasetError(f"{rw}.expected.depth_mm: {expected.depth_mm:g} must be positive")
+            if self.catalogue.by_name(name) is None:
+                raise DatasetError(f"{rw}.carrier_type: {name!r} is not in the catalogue "
+                                   f"(known: {', '.join(self.catalogue.names())})")
+            if target is not None and not (isinstance(target, int) and not isinstance(target, bool)
+                                           and 0 <= target < len(carriers)):
                 raise DatasetError(f"{rw}.target: {target!r} is not an index into this image's {len(carriers)} carriers")
             request = FrameRequest(name, expected, target)
         known = {"cam_K", "depth_scale", "cam_R_w2c", "cam_t_w2c", "width", "height"}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import json
 import math
 import sys
@@ -20,9 +21,10 @@ from typing import Any
 from pydantic import ValidationError
 
 from appliance.catalogue import load_catalogue
+from appliance.commands._args import output_file, output_folder, positive_int
 from appliance.dataset import DatasetReader, Sample
 from appliance.domain import DetectionRequest
-from appliance.errors import ApplianceError, ConfigError
+from appliance.errors import ApplianceError, ConfigError, PluginUnavailable
 from appliance.pipeline import Pipeline
 from appliance.pose import report, scoring
 from appliance.pose.oracle import ORACLE_LABEL, OracleLandmarkDetector, parse_oracle_spec, true_landmarks
@@ -49,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plots", type=Path, help="folder for error-vs-distance and error-vs-yaw PNGs (needs matplotlib)")
     p.add_argument("--config", type=Path, help="appliance configuration (pose, validity, envelope, detector); default: built-in")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the shipped carrier_types/)")
-    p.add_argument("--limit", type=int, help="only the first N frames")
+    p.add_argument("--limit", type=positive_int, help="only the first N frames")
     p.add_argument("--sweep", metavar="SETTING=V1,V2,...",
                    help="also judge every frame of ours with each value of one validity setting (e.g. "
                         "uncertainty_sigmas=2,2.5,3) and print availability against false-valid rate per value: "
@@ -92,6 +94,9 @@ def _detectors(args: argparse.Namespace, detector_cfg: Any) -> tuple[Any, str, A
     elif spec.startswith("oracle"):
         try:
             oracle_opts = parse_oracle_spec(spec)
+        except ValidationError as exc:  # a value out of the option's limits
+            err = exc.errors()[0]
+            raise ApplianceError(f"--detector {spec!r}: {err['loc'][0]} {err['input']!r}: {err['msg']}") from exc
         except ValueError as exc:
             raise ApplianceError(f"--detector: {exc}") from exc
         ours = OracleLandmarkDetector(oracle_opts)
@@ -122,6 +127,7 @@ def _prediction(sample: Sample, result, latency_ms: float) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    _check_outputs(args)
     catalogue = load_catalogue(args.catalogue)
     pose_s, val_s, envelope, det_cfg = _load_settings(args.config)
     reader = DatasetReader(args.dataset, catalogue)
@@ -143,16 +149,17 @@ def run(args: argparse.Namespace) -> int:
     swept: dict[str, list[scoring.FrameScore]] = {label: [] for label in (sweep[1] if sweep else {})}
     pred_files = {}
     if args.predictions:
-        args.predictions.parent.mkdir(parents=True, exist_ok=True)
         for m in methods:
             path = args.predictions if m == methods[0] else args.predictions.with_name(
                 f"{args.predictions.stem}.{m}{args.predictions.suffix}")
-            pred_files[m] = open(path, "w", encoding="utf-8")
+            pred_files[m] = open(output_file(path, "--predictions"), "w", encoding="utf-8")
+    no_request = 0
     try:
         for i, ref in enumerate(refs):
             sample = reader.load(ref)
             if sample.request is None:
                 print(f"eval: {ref.split}/{ref.scene_id}/{ref.im_id}: no scene_request entry, skipped", file=sys.stderr)
+                no_request += 1
                 continue
             ct = catalogue.get(sample.request.carrier_type)
             request = DetectionRequest(ct.code, sample.request.expected, request_id=i % 65535 + 1)
@@ -190,6 +197,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for f in pred_files.values():
             f.close()
+    if no_request == len(refs):
+        where = f" of split {args.split}" if args.split else ""
+        raise ApplianceError(f"{args.dataset}: none of the {len(refs)} frames{where} has a scene_request.json entry "
+                             "(what the PLC asked): nothing to evaluate")
 
     summary = {"dataset": str(args.dataset), "split": args.split, "frames": len(scores[methods[0]]),
                "methods": {}}
@@ -215,12 +226,21 @@ def run(args: argparse.Namespace) -> int:
         summary["sweep"] = {"setting": sweep[0], "current": getattr(val_s, sweep[0]), "values": per_value}
         report.print_sweep(sweep[0], getattr(val_s, sweep[0]), per_value)
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(_clean(summary), indent=1), encoding="utf-8")
     if args.plots:
         for path in report.plots(scores, args.plots, labels):
             print(f"plot: {path}")
     return 0
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Output paths are checked before the run: a bad one found after it would lose the results."""
+    if args.json:
+        output_file(args.json, "--json")
+    if args.plots:
+        if importlib.util.find_spec("matplotlib") is None:
+            raise PluginUnavailable("--plots needs matplotlib (pip install 'carrier-appliance[test]')")
+        output_folder(args.plots, "--plots")
 
 
 def _visible_fraction(target) -> float:

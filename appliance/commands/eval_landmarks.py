@@ -24,8 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
 from appliance.catalogue import load_catalogue
+from appliance.commands._args import output_file, positive_int
 from appliance.dataset import DatasetReader
 from appliance.domain import Pose
 from appliance.errors import ApplianceError
@@ -41,6 +43,9 @@ log = logging.getLogger(__name__)
 MODELS_DIR = Path(__file__).resolve().parents[1] / "data" / "models"
 TARGET_MEAN_CM, TARGET_MEAN_PX, TARGET_WITHIN_MM, TARGET_WITHIN_SHARE, TARGET_MS = 0.5, 1.5, 20.0, 0.99, 5.0
 ENVELOPE_GROUP = "whole envelope (≤ ±20 cm / ±10°)"
+# the command line's name of each detector option and pose setting it passes on
+OPTION_NAMES = {"max_passes": "--max-passes", "refine_passes": "--refine-passes", "intra_op_threads": "--threads",
+                "place_unsure_below": "--place-unsure-below"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, default=MODELS_DIR / "landmarks.onnx", help="the model (default: shipped)")
     p.add_argument("--paper-model", default=str(MODELS_DIR / "landmarks_paper.onnx"),
                    help="the study's regression variant to compare with, or 'none'")
-    p.add_argument("--limit", type=int, help="evaluate at most this many frames")
+    p.add_argument("--limit", type=positive_int, help="evaluate at most this many frames")
     p.add_argument("--max-passes", type=int, default=3, help="detector passes (1: first pass only)")
     p.add_argument("--refine-passes", type=int, default=1, help="refinement passes after the first (0: none)")
     p.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads (default 1, as the service)")
@@ -84,14 +89,19 @@ def evaluate(args: argparse.Namespace) -> dict:
     models = {"model": args.model}
     if args.paper_model and args.paper_model.lower() != "none":
         models["study regression"] = Path(args.paper_model)
-    dets = {name: _detector(path, args) for name, path in models.items()}
+    misplace = _parse_misplace(args.misplace) if args.misplace else None
+    try:
+        placing = PlacedCorners(catalogue, args.place_unsure_below) if args.place_unsure_below > 0 else None
+        dets = {name: _detector(path, args) for name, path in models.items()}
+    except ValidationError as exc:  # an option beyond its limits
+        err = exc.errors()[0]
+        name = OPTION_NAMES.get(str(err["loc"][0]), str(err["loc"][0])) if err["loc"] else "an option"
+        raise ApplianceError(f"{name} {err['input']!r}: {err['msg']}") from exc
     tables = {name: M.ErrorTable() for name in dets}
     times = {name: [] for name in dets}
     passes = {name: [] for name in dets}
-    misplace = _parse_misplace(args.misplace) if args.misplace else None
-    placing = PlacedCorners(catalogue, args.place_unsure_below) if args.place_unsure_below > 0 else None
     rng = np.random.default_rng(4)
-    frames, skipped = 0, 0
+    frames, skipped, no_request = 0, 0, 0
     bench_samples = []
     t0 = time.monotonic()
     for ref in refs:
@@ -101,6 +111,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         tgt, true = s.target, s.true_pose()
         if tgt is None or true is None or s.request is None:
             skipped += 1
+            no_request += s.request is None
             continue
         carrier = catalogue.get(s.request.carrier_type)
         if misplace is not None:
@@ -127,8 +138,12 @@ def evaluate(args: argparse.Namespace) -> dict:
         if len(bench_samples) < args.bench:
             bench_samples.append((s, carrier))
         frames += 1
-    if frames == 0:
-        raise ApplianceError(f"{args.dataset}/{args.split}: no frames with a target carrier to evaluate")
+    if frames == 0:  # every frame was skipped
+        why = [f"{n} {reason}" for n, reason in ((no_request, "without a scene_request.json entry"),
+                                                 (skipped - no_request, "whose requested carrier is not in view"))
+               if n] or ["the split has no frames"]
+        raise ApplianceError(f"{args.dataset}/{args.split}: no frames with a target carrier to evaluate "
+                             f"({', '.join(why)})")
     result = {"dataset": str(args.dataset), "split": args.split, "frames": frames, "skipped_no_target": skipped,
               "eval_s": round(time.monotonic() - t0, 1), "models": {}}
     for name, det in dets.items():
@@ -325,6 +340,10 @@ def _print_placed(w, p: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # checked before the run, as eval does: a bad path found after it would lose the figures
+    for path, option in ((args.json, "--json"), (args.card, "--card")):
+        if path:
+            output_file(path, option)
     result = evaluate(args)
     print_report(result)
     if args.json:

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from appliance.catalogue import Catalogue, load_catalogue
+from appliance.commands._args import output_file, positive_int
 from appliance.dataset import DatasetReader, Sample
 from appliance.errors import DatasetError
 
@@ -27,14 +28,18 @@ DEPTH_MAX_MM = 5000.0
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset", type=Path, help="dataset folder (BOP layout)")
     p.add_argument("--split", help="split to show (default: the first)")
-    p.add_argument("--count", type=int, default=12, help="number of samples, spread over the split (default 12)")
+    p.add_argument("--count", type=positive_int, default=12, help="number of samples, spread over the split (default 12)")
     p.add_argument("--out", type=Path, help="PNG to write (default DATASET/preview.png)")
     p.add_argument("--catalogue", type=Path, help="carrier type folder (default: the built-in carrier_types/)")
 
 
 def run(args: argparse.Namespace) -> int:
+    out = args.out or args.dataset / "preview.png"
+    if out.suffix.lower() != ".png":
+        raise DatasetError(f"--out {out}: expected a file name ending in .png")
+    output_file(out, "--out")
     catalogue = load_catalogue(args.catalogue)
-    out = write_contact_sheet(args.dataset, args.out or args.dataset / "preview.png", args.split, args.count, catalogue)
+    out = write_contact_sheet(args.dataset, out, args.split, args.count, catalogue)
     print(f"wrote {out}")
     return 0
 
@@ -122,6 +127,10 @@ def write_contact_sheet(dataset: Path, out: Path, split: str | None, count: int,
     sheet = np.vstack(rows)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+    try:
+        written = cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    except cv2.error as exc:  # e.g. a name without an image extension
+        raise DatasetError(f"{out}: could not be written: {exc.err}") from exc
+    if not written:
         raise DatasetError(f"{out}: could not be written")
     return out

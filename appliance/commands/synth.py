@@ -11,6 +11,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from appliance.catalogue import load_catalogue
+from appliance.commands._args import output_folder
 from appliance.errors import ConfigError
 from appliance.synth.scene import SceneOptions
 
@@ -55,6 +56,12 @@ def run(args: argparse.Namespace) -> int:
                           f"{getattr(args, 'recording', 0)}")
     if args.scene_size < 1:
         raise ConfigError(f"--scene-size must be at least 1, got {args.scene_size}")
+    if getattr(args, "recording", 0) and args.recording_frames < 1:
+        raise ConfigError(f"--recording-frames must be at least 1, got {args.recording_frames}")
+    # the split is one folder under OUT: a path would write elsewhere, an empty name into OUT itself
+    if args.split in ("", ".", "..") or Path(args.split).name != args.split or "\\" in args.split:
+        raise ConfigError(f"--split {args.split!r}: expected a plain folder name such as train, val or test")
+    output_folder(args.out, "OUT")
     catalogue = load_catalogue(args.catalogue)
     for name in args.types or []:
         catalogue.get(name)
@@ -79,8 +86,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.frames} frames to {args.out / args.split} in {dt:.1f} s ({args.frames / dt:.1f} frames/s)")
     if getattr(args, "recording", 0):
         from appliance.synth.recordings import write_recordings
-        if args.recording_frames < 1:
-            raise ConfigError(f"--recording-frames must be at least 1, got {args.recording_frames}")
         for path in write_recordings(args.out / "recordings", args.recording, args.seed, args.types, catalogue,
                                      frames=args.recording_frames):
             print(f"wrote {path}")

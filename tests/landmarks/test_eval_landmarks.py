@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 
 import numpy as np
+import pytest
 
 from appliance.cli import main
 from appliance.domain import Pose
@@ -80,3 +82,38 @@ def test_misplace_moves_every_request_beyond_the_envelope(tiny_model, tiny_datas
     assert "no request inside the envelope" in out
     assert main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--model", tiny_model[0]["onnx"],
                  "--paper-model", "none", "--misplace", "2:1"]) == 2
+
+
+def test_eval_landmarks_names_an_option_out_of_its_limits(tiny_dataset, capsys):
+    for option, value in (("--threads", "0"), ("--max-passes", "0"), ("--refine-passes", "9"),
+                          ("--place-unsure-below", "2")):
+        assert main(["eval-landmarks", str(tiny_dataset), "--split", "val", option, value]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"carrier-appliance eval-landmarks: error: {option} ") and "validation error" not in err
+    for limit in ("0", "-1"):
+        with pytest.raises(SystemExit) as exc:
+            main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--limit", limit])
+        assert exc.value.code == 2 and "--limit" in capsys.readouterr().err
+
+
+def test_eval_landmarks_checks_output_paths_before_the_run(tiny_model, tiny_dataset, tmp_path, capsys):
+    args = ["eval-landmarks", str(tiny_dataset), "--split", "val", "--model", tiny_model[0]["onnx"],
+            "--paper-model", "none", "--place-unsure-below", "0", "--limit", "1"]
+    for option in ("--json", "--card"):
+        assert main([*args, option, str(tmp_path)]) == 2
+        captured = capsys.readouterr()
+        assert f"{option} {tmp_path}: is a folder" in captured.err and captured.out == ""
+    # a missing folder is made, as eval does, rather than failing once the figures are in
+    js = tmp_path / "missing_dir" / "x.json"
+    assert main([*args, "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["frames"] == 1
+
+
+def test_eval_landmarks_without_requests_says_why(tiny_model, tiny_dataset, tmp_path, capsys):
+    ds = tmp_path / "ds"
+    shutil.copytree(tiny_dataset, ds)
+    for path in (ds / "val").glob("*/scene_request.json"):
+        path.unlink()
+    assert main(["eval-landmarks", str(ds), "--split", "val", "--model", tiny_model[0]["onnx"],
+                 "--paper-model", "none"]) == 2
+    assert "4 without a scene_request.json entry" in capsys.readouterr().err

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from appliance.cli import main
 from appliance.synth.generator import generate
 
@@ -197,3 +199,58 @@ def test_eval_sweep_needs_our_method(tmp_path, capsys, catalogue):
     generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
     assert main(["eval", str(ds), "--detector", "oracle", "--method", "paper", "--sweep", "uncertainty_sigmas=2"]) == 2
     assert "--method ours or both" in capsys.readouterr().err
+
+
+def test_eval_refuses_a_limit_below_one(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    for limit in ("0", "-1"):  # as slices, these scored every frame and all but the last
+        with pytest.raises(SystemExit) as exc:
+            main(["eval", str(ds), "--detector", "oracle", "--limit", limit])
+        assert exc.value.code == 2 and "--limit" in capsys.readouterr().err
+
+
+def test_eval_that_scores_no_frame_fails_and_says_why(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 2, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    (ds / "test" / "000000" / "scene_request.json").unlink()
+    assert main(["eval", str(ds), "--detector", "oracle", "--method", "ours"]) == 2
+    captured = capsys.readouterr()
+    assert "none of the 2 frames has a scene_request.json entry" in captured.err
+    assert "frames" not in captured.out  # no table of nothing
+
+
+def test_eval_names_the_frame_of_a_bad_expected_pose(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    path = ds / "test" / "000000" / "scene_request.json"
+    path.write_text(path.read_text().replace('"depth_mm": ', '"depth_mm": NaN, "was": ', 1))
+    assert main(["eval", str(ds), "--detector", "oracle", "--method", "ours"]) == 2
+    assert f"{path}: 0.expected.depth_mm: nan is not a finite number" in capsys.readouterr().err
+
+
+def test_eval_checks_its_output_paths_before_the_run(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    a_file = tmp_path / "passwd"
+    a_file.write_text("x")
+    for option, path, message in (("--plots", a_file, "exists and is not a folder"), ("--json", tmp_path, "is a folder"),
+                                  ("--predictions", tmp_path, "is a folder"),
+                                  ("--json", a_file / "x.json", "cannot make folder")):
+        assert main(["eval", str(ds), "--detector", "oracle", "--method", "ours", option, str(path)]) == 2
+        captured = capsys.readouterr()
+        assert f"{option} {path}: {message}" in captured.err and captured.out == ""  # refused before any frame
+    assert a_file.read_text() == "x"
+    # a missing folder of an output file is made, as for --predictions
+    summary = tmp_path / "new" / "summary.json"
+    assert main(["eval", str(ds), "--detector", "oracle", "--method", "ours", "--json", str(summary)]) == 0
+    assert json.loads(summary.read_text())["frames"] == 1
+
+
+def test_eval_names_an_oracle_option_out_of_its_limits(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
+    assert main(["eval", str(ds), "--detector", "oracle:-3"]) == 2
+    err = capsys.readouterr().err
+    assert "--detector 'oracle:-3': sigma_px -3.0: Input should be greater than or equal to 0" in err
+    assert "validation error" not in err and "pydantic" not in err

@@ -1,11 +1,16 @@
 """The reader loads what the generator wrote; the commands run end to end; approach sequences."""
 
 import json
+import math
+import re
+import shutil
 
 import numpy as np
+import pytest
 
 from appliance.cli import main
 from appliance.dataset import DatasetReader
+from appliance.errors import DatasetError
 from appliance.synth.generator import approach_sequence, frame_rng, generate, render_sample
 from appliance.synth.sampling import sample_scene
 
@@ -119,3 +124,101 @@ def test_synth_scene_shares_from_the_command_line(tmp_path, capsys):
     assert prov["scene_options"] == {"no_carrier_share": 1.0, "occlusion_share": 0.9}
     assert main(["synth", str(out), "--frames", "1", "--occlusion-share", "1.5"]) == 2
     assert "--occlusion-share" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def small_dataset(tmp_path_factory, catalogue):
+    root = tmp_path_factory.mktemp("small") / "ds"
+    generate(root, 3, seed=21, split="val", resolution=(640, 480), catalogue=catalogue)
+    return root
+
+
+def _with(small_dataset, tmp_path, file, change):
+    """A copy of the small dataset with ``change(doc, im_id)`` applied to one scene file; im_id has a carrier."""
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds)
+    scene = ds / "val" / "000000"
+    im = next(k for k, v in json.loads((scene / "scene_gt.json").read_text()).items() if v)
+    doc = json.loads((scene / file).read_text())
+    change(doc, im)
+    (scene / file).write_text(json.dumps(doc))
+    return ds, f"{scene / file}: {im}"
+
+
+def _read_all(ds, catalogue):
+    reader = DatasetReader(ds, catalogue)
+    return [reader.load(ref) for ref in reader.refs()]
+
+
+def test_reader_refuses_an_image_missing_from_scene_camera(small_dataset, tmp_path, catalogue):
+    ds, _ = _with(small_dataset, tmp_path, "scene_camera.json", lambda doc, im: doc.pop(im))
+    with pytest.raises(DatasetError, match=r"scene_camera.json: no entry for image \d \(listed in scene_gt.json\)"):
+        _read_all(ds, catalogue)
+    ds2, _ = _with(small_dataset, tmp_path / "b", "scene_gt.json", lambda doc, im: doc.pop(im))
+    with pytest.raises(DatasetError, match=r"scene_gt.json: no entry for image \d"):
+        _read_all(ds2, catalogue)
+
+
+@pytest.mark.parametrize("file, key, value, message", [
+    ("scene_gt.json", "cam_R_m2c", [1, 2, 3, 4, 5, 6, 7, 8, 9], "is not a rotation matrix"),
+    ("scene_gt.json", "cam_R_m2c", [-1, 0, 0, 0, 1, 0, 0, 0, 1], "is not a rotation matrix"),  # a mirror
+    ("scene_camera.json", "cam_R_w2c", [2, 0, 0, 0, 2, 0, 0, 0, 2], "is not a rotation matrix"),
+    ("scene_camera.json", "cam_K", [0] * 9, "focal lengths fx 0 and fy 0 must be positive"),
+    ("scene_camera.json", "cam_K", [-500, 0, 320, 0, 500, 240, 0, 0, 1], "must be positive"),
+    ("scene_camera.json", "cam_K", [500, 0, 320, 0, math.inf, 240, 0, 0, 1], "NaN or infinity"),
+])
+def test_reader_refuses_matrices_that_are_not_what_they_say(small_dataset, tmp_path, catalogue, file, key, value,
+                                                             message):
+    def change(doc, im):
+        entry = doc[im][0] if file == "scene_gt.json" else doc[im]
+        entry[key] = value
+
+    ds, where = _with(small_dataset, tmp_path, file, change)
+    with pytest.raises(DatasetError) as err:
+        _read_all(ds, catalogue)
+    assert str(err.value).startswith(where) and key in str(err.value) and message in str(err.value)
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("depth_mm", math.nan, "nan is not a finite number"),
+    ("yaw_deg", math.inf, "inf is not a finite number"),
+    ("depth_mm", -5000, "-5000 must be positive"),
+    ("offset_mm", "left", "'left' is not a number"),
+])
+def test_reader_refuses_a_bad_expected_pose(small_dataset, tmp_path, catalogue, key, value, message):
+    ds, where = _with(small_dataset, tmp_path, "scene_request.json",
+                      lambda doc, im: doc[im]["expected"].update({key: value}))
+    with pytest.raises(DatasetError, match=f"^{re.escape(where)}.expected.{key}: {re.escape(message)}"):
+        _read_all(ds, catalogue)
+
+
+def test_reader_names_the_file_and_image_of_an_unknown_requested_type(small_dataset, tmp_path, catalogue):
+    ds, where = _with(small_dataset, tmp_path, "scene_request.json",
+                      lambda doc, im: doc[im].update(carrier_type="nosuch"))
+    with pytest.raises(DatasetError, match=f"^{re.escape(where)}.carrier_type: 'nosuch' is not in the catalogue"):
+        _read_all(ds, catalogue)
+
+
+def test_preview_refuses_bad_arguments_before_reading(small_dataset, tmp_path, capsys):
+    for out, message in ((tmp_path, "--out"), (tmp_path / "pv.txt", ".png")):
+        assert main(["preview", str(small_dataset), "--out", str(out)]) == 2
+        assert message in capsys.readouterr().err
+    for count in ("0", "-3"):
+        with pytest.raises(SystemExit) as exc:
+            main(["preview", str(small_dataset), "--count", count])
+        assert exc.value.code == 2 and "--count" in capsys.readouterr().err
+    assert not (small_dataset / "preview.png").exists()
+
+
+def test_synth_refuses_bad_arguments_before_writing(tmp_path, capsys):
+    a_file = tmp_path / "hostname"
+    a_file.write_text("x")
+    assert main(["synth", str(a_file), "--frames", "2"]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    out = tmp_path / "ds"
+    for split in ("../../escape", "", ".", "a/b"):
+        assert main(["synth", str(out), "--frames", "1", "--split", split]) == 2
+        assert "--split" in capsys.readouterr().err
+    assert main(["synth", str(out), "--frames", "2", "--recording", "1", "--recording-frames", "0"]) == 2
+    assert "--recording-frames" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path.parent / "escape").exists()  # nothing generated first
