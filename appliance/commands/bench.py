@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from appliance.commands._args import positive_int, positive_number
 from appliance.config import AppConfig, CameraSettings, load_config
 from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
 from appliance.errors import ConfigError
@@ -46,12 +47,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--recording", type=Path, default=None, metavar="FILE.db3",
                    help="recording to play (default: a synthetic approach recorded once into the cache folder)")
     p.add_argument("--carrier-type", default="euro_pallet", help="carrier type of the default recording")
-    p.add_argument("--requests", type=int, default=300, help="single-shot requests (default 300)")
+    p.add_argument("--requests", type=positive_int, default=300, help="single-shot requests (default 300)")
     p.add_argument("--continuous", action="store_true", help="hold one continuous request instead")
-    p.add_argument("--duration-s", type=float, default=60.0, help="continuous: how long (default 60 s)")
-    p.add_argument("--report-every-s", type=float, default=None,
+    p.add_argument("--duration-s", type=positive_number, default=60.0, help="continuous: how long (default 60 s)")
+    p.add_argument("--report-every-s", type=positive_number, default=None,
                    help="continuous: print a line this often (default: a tenth of the duration)")
-    p.add_argument("--poll-ms", type=float, default=None,
+    p.add_argument("--poll-ms", type=positive_number, default=None,
                    help="Modbus client role: request poll period (default: the configuration's)")
 
 

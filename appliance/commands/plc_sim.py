@@ -14,6 +14,7 @@ import argparse
 import asyncio
 import math
 
+from appliance.commands._args import non_negative_number, positive_number, whole_number_in
 from appliance.commands._plc_args import add_protocol_arguments, resolve
 from appliance.domain import Pose, ResultCode
 from appliance.errors import ConfigError
@@ -32,22 +33,23 @@ def parse_pose(text: str) -> Pose:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_protocol_arguments(p)
-    p.add_argument("--requests", type=int, default=5, help="single-shot requests to issue (default 5)")
+    p.add_argument("--requests", type=whole_number_in(0, 100000), default=5, help="single-shot requests to issue (default 5)")
     p.add_argument("--expected", type=parse_pose, action="append", default=[], metavar="D,O,Y",
                    help="expected pose depth_mm,offset_mm,yaw_deg; repeat to cycle (default 1500,0,0)")
-    p.add_argument("--carrier-type", type=int, default=1, help="carrier type code (default 1)")
-    p.add_argument("--continuous", type=float, default=0.0, metavar="SECONDS",
+    p.add_argument("--carrier-type", type=whole_number_in(0, 65535), default=1,
+                   help="carrier type code, a 16-bit register (default 1)")
+    p.add_argument("--continuous", type=non_negative_number, default=0.0, metavar="SECONDS",
                    help="then hold one continuous request this long")
     p.add_argument("--bad", action="store_true",
                    help="also send bad requests (NaN pose, unknown type 65535, depth outside the working "
                         "range) and expect BAD_REQUEST / UNKNOWN_CARRIER_TYPE")
-    p.add_argument("--first-id", type=int, default=1, help="first request_id (1..65535)")
-    p.add_argument("--timeout-ms", type=float, default=2000.0, help="how long to wait for each DONE")
+    p.add_argument("--first-id", type=whole_number_in(1, 65535), default=1, help="first request_id (1..65535)")
+    p.add_argument("--timeout-ms", type=positive_number, default=2000.0, help="how long to wait for each DONE")
     p.add_argument("--no-wait-clear", action="store_true",
                    help="do not wait for DONE to clear before the next request")
     p.add_argument("--freeze-heartbeat", action="store_true",
                    help="never change plc_heartbeat (continuous requests should end with PLC_WATCHDOG)")
-    p.add_argument("--connect-timeout-s", type=float, default=10.0,
+    p.add_argument("--connect-timeout-s", type=positive_number, default=10.0,
                    help="how long to wait for the appliance to come up")
     p.add_argument("--quiet", action="store_true", help="print only the summary")
 

@@ -119,3 +119,18 @@ async def test_bench_plc_counts_every_answer(role):
     assert result.target_ms == 7.0
     text = "\n".join(result.lines())
     assert "200 answered, 0 missed, 0 duplicated, 0 mismatched" in text and "p99" in text
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--carrier-type", "70000"], "--carrier-type: 70000 is more than 65535"),
+    (["--carrier-type", "-1"], "--carrier-type: -1 is less than 0"),
+    (["--requests", "-1"], "--requests: -1 is less than 0"),
+    (["--first-id", "0"], "--first-id: 0 is less than 1"),
+    (["--timeout-ms", "-5"], "--timeout-ms: -5 must be a number above 0"),
+    (["--continuous", "-3"], "--continuous: -3 must be a number of at least 0"),
+    (["--connect-timeout-s", "nan"], "--connect-timeout-s: nan must be a number above 0"),
+])
+def test_plc_sim_refuses_values_a_plc_could_not_send_before_connecting(args, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["plc-sim", *args])
+    assert stop.value.code == 2 and message in capsys.readouterr().err

@@ -96,6 +96,18 @@ def test_demo_asks_no_continuous_request_that_would_outlast_the_approach():
     assert first_frame_asked(38, 0.0) == 40
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--requests", "0"], "--requests: 0 is less than 1"),
+    (["--continuous", "--duration-s", "-1"], "--duration-s: -1 must be a number above 0"),
+    (["--continuous", "--report-every-s", "0"], "--report-every-s: 0 must be a number above 0"),
+    (["--poll-ms", "inf"], "--poll-ms: inf must be a number above 0"),
+])
+def test_bench_refuses_counts_and_periods_out_of_range_before_starting(args, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        main(["bench", *args])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
 async def test_a_recording_that_cannot_be_played_ends_the_start_naming_why(tmp_path):
     # bench and demo start the service on loopback and wait for READY: a file that cannot be played
     # never becomes READY, and waiting out the whole start-up timeout would only hide the reason
