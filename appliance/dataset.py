@@ -141,6 +141,19 @@ def _number(value: Any, where: str) -> float:
     return out
 
 
+def _read_image(path: Path, flags: int) -> np.ndarray:
+    """The decoded image; read by Python, so that a missing file is this error alone (cv2.imread
+    would also print its own warning to stderr)."""
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as exc:
+        raise DatasetError(f"{path}: missing or not a readable image ({exc.strerror or exc})") from exc
+    image = cv2.imdecode(data, flags) if data.size else None
+    if image is None:
+        raise DatasetError(f"{path}: missing or not a readable image")
+    return image
+
+
 def _im_ids(keys: set[str]) -> str:
     """``keys`` as a short list for a message ("" when empty)."""
     keys = sorted(keys, key=lambda k: (len(k), k))
@@ -292,12 +305,8 @@ class DatasetReader:
     def _images(d: Path, im_id: int, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         rgb_path = d / "rgb" / f"{im_id:06d}.png"
         depth_path = d / "depth" / f"{im_id:06d}.png"
-        bgr = cv2.imread(str(rgb_path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise DatasetError(f"{rgb_path}: missing or not a readable image")
-        depth = cv2.imread(str(depth_path), cv2.IMREAD_UNCHANGED)
-        if depth is None:
-            raise DatasetError(f"{depth_path}: missing or not a readable image")
+        bgr = _read_image(rgb_path, cv2.IMREAD_COLOR)
+        depth = _read_image(depth_path, cv2.IMREAD_UNCHANGED)
         if depth.dtype != np.uint16 or depth.ndim != 2:
             raise DatasetError(f"{depth_path}: depth must be a single-channel 16-bit PNG, got {depth.dtype} {depth.shape}")
         for path, img in ((rgb_path, bgr), (depth_path, depth)):

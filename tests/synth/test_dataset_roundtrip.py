@@ -159,6 +159,19 @@ def test_reader_refuses_an_image_missing_from_scene_camera(small_dataset, tmp_pa
         _read_all(ds2, catalogue)
 
 
+@pytest.mark.parametrize("damage", ["missing", "not a png"])
+def test_a_bad_image_file_is_one_clear_error_and_nothing_else_on_stderr(small_dataset, tmp_path, catalogue, damage,
+                                                                        capfd):
+    ds = tmp_path / "ds"
+    shutil.copytree(small_dataset, ds)
+    png = ds / "val" / "000000" / "rgb" / "000001.png"
+    png.unlink() if damage == "missing" else png.write_bytes(b"not a png")
+    capfd.readouterr()
+    with pytest.raises(DatasetError, match=r"rgb/000001\.png: missing or not a readable image"):
+        _read_all(ds, catalogue)
+    assert capfd.readouterr().err == ""  # no OpenCV warning before the message
+
+
 @pytest.mark.parametrize("file, key, value, message", [
     ("scene_gt.json", "cam_R_m2c", [1, 2, 3, 4, 5, 6, 7, 8, 9], "is not a rotation matrix"),
     ("scene_gt.json", "cam_R_m2c", [-1, 0, 0, 0, 1, 0, 0, 0, 1], "is not a rotation matrix"),  # a mirror
