@@ -258,6 +258,8 @@ class DatasetReader:
 
         carriers = []
         infos = scene["gt_info"].get(k, [])
+        if not isinstance(infos, list):
+            raise DatasetError(f"{d / 'scene_gt_info.json'}: {k}: expected a list, one entry per carrier of scene_gt.json")
         gts = scene["gt"][k]
         if not isinstance(gts, list):
             raise DatasetError(f"{d / 'scene_gt.json'}: {k}: expected a list of carriers ([] for none)")

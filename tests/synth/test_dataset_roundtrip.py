@@ -205,6 +205,12 @@ def test_reader_refuses_a_bad_expected_pose(small_dataset, tmp_path, catalogue, 
         _read_all(ds, catalogue)
 
 
+def test_reader_refuses_a_gt_info_entry_that_is_not_a_list(small_dataset, tmp_path, catalogue):
+    ds, where = _with(small_dataset, tmp_path, "scene_gt_info.json", lambda doc, im: doc.__setitem__(im, {"a": 1}))
+    with pytest.raises(DatasetError, match=re.escape(where) + ": expected a list, one entry per carrier"):
+        _read_all(ds, catalogue)
+
+
 def test_reader_names_the_file_and_image_of_an_unknown_requested_type(small_dataset, tmp_path, catalogue):
     ds, where = _with(small_dataset, tmp_path, "scene_request.json",
                       lambda doc, im: doc[im].update(carrier_type="nosuch"))
