@@ -11,15 +11,15 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError, ValidationError
 
 from appliance.errors import CatalogueError, ConfigError
 from appliance.geometry import face_landmarks_model
-from appliance.yamlio import read_located, validate_located
+from appliance.yamlio import YamlModel, read_located, validate_located
 
 log = logging.getLogger(__name__)
 
@@ -32,8 +32,12 @@ SurfaceKind = Literal["wood", "plastic", "metal", "galvanised"]
 FACE_OUTLINE_TOLERANCE_MM = 1.0
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class _Strict(YamlModel):
+    # NaN compares false with everything, so it would slip past every range and ordering check.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+Channel = Annotated[int, Field(ge=0, le=255)]
 
 
 class Face(_Strict):
@@ -43,7 +47,7 @@ class Face(_Strict):
 
 class Material(_Strict):
     surface: SurfaceKind = Field(description="Surface family; the renderer ages, soils or paints it.")
-    colours_rgb: list[tuple[int, int, int]] = Field(
+    colours_rgb: list[tuple[Channel, Channel, Channel]] = Field(
         min_length=1, description="Base colour variants, 0..255 RGB; one is drawn per rendered carrier.")
     dark_fraction: float = Field(0.0, ge=0, le=1, description="Share of carriers in a very dark variant (stereo dropouts).")
 
@@ -203,6 +207,8 @@ def load_catalogue(directory: Path | str | None = None) -> Catalogue:
     """Load every ``*.yaml`` in ``directory``; all problems of all files are reported together."""
     directory = Path(directory) if directory is not None else DEFAULT_CATALOGUE_DIR
     if not directory.is_dir():
+        if directory.exists():
+            raise CatalogueError(f"{directory}: not a folder (a carrier catalogue is a folder of *.yaml files)")
         raise CatalogueError(f"{directory}: carrier catalogue folder does not exist")
     files = sorted(directory.glob("*.yaml")) + sorted(directory.glob("*.yml"))
     if not files:

@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import signal
 import sys
 
 from appliance import __version__
@@ -68,7 +70,13 @@ def main(argv: list[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     command = importlib.import_module(f"appliance.commands.{args._module}")
     try:
-        return int(command.run(args) or 0)
+        code = int(command.run(args) or 0)
+        sys.stdout.flush()  # a reader that went away (`| head`) shows here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # Stop quietly, as other command-line tools do; later writes (the exit flush) go nowhere.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except ApplianceError as exc:
         print(f"carrier-appliance {args.command}: error: {exc}", file=sys.stderr)
         return 2

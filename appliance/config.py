@@ -21,13 +21,13 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, ValidationIn
 from pydantic_core import PydanticCustomError, ValidationError
 
 from appliance import registry
-from appliance.catalogue import DEFAULT_CATALOGUE_DIR
+from appliance.catalogue import DEFAULT_CATALOGUE_DIR, Catalogue, load_catalogue
 from appliance.domain import Pose
 from appliance.errors import ConfigError, PluginUnavailable
 from appliance.geometry import CameraMounting, RigidTransform
 from appliance.plc.handshake import HandshakeSettings, WorkingRange
 from appliance.pose.settings import PoseSettings, ValiditySettings
-from appliance.yamlio import LocatedYaml, read_located, validate_located
+from appliance.yamlio import LocatedYaml, YamlModel, read_located, validate_located, validate_numbers
 
 DEFAULT_MODEL_PATH = Path(__file__).resolve().parent / "data" / "models" / "landmarks.onnx"
 DEFAULT_STATE_DIR = Path("/var/lib/carrier-appliance")
@@ -48,13 +48,46 @@ def _resolve_path(path: Path, info: ValidationInfo) -> Path:
 ConfigPath = Annotated[Path, AfterValidator(_resolve_path)]
 
 
+def from_configuration(info: ValidationInfo) -> bool:
+    """True while a configuration is validated (load_config), not for models built in code.
+
+    Plugin ``Options`` then also check what the plugin needs at start (a file that must exist, the
+    carrier types it names), so validate-config and the service start name it instead of the
+    service retrying a camera that can never open."""
+    return "base_dir" in (info.context or {})
+
+
+def not_a_folder(path: Path) -> str | None:
+    """Why ``path`` cannot be used as a folder: it, or the nearest part of it that exists, is
+    something else; None when it is a folder or can be created."""
+    for part in (path, *path.parents):
+        try:
+            if not part.exists():
+                continue
+            if part.is_dir():
+                return None
+        except OSError:  # cannot tell (no permission to look): creating it will say
+            return None
+        return f"{path} exists and is not a folder" if part == path else f"{part} is not a folder"
+    return None
+
+
+def options_catalogue(directory: Path | None) -> Catalogue:
+    """The carrier catalogue a plugin option names (None: the built-in one), or ValueError in one line."""
+    try:
+        return load_catalogue(directory)
+    except ConfigError as exc:
+        more = f" (and {len(exc.problems) - 1} more)" if len(exc.problems) > 1 else ""
+        raise ValueError(f"carrier catalogue: {exc.problems[0]}{more}") from None
+
+
 def default_state_dir() -> Path:
     """systemd's ``StateDirectory=`` sets $STATE_DIRECTORY (colon-separated when several)."""
     env = os.environ.get("STATE_DIRECTORY", "").split(":")[0]
     return Path(env) if env else DEFAULT_STATE_DIR
 
 
-class _Section(BaseModel):
+class _Section(YamlModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
@@ -84,7 +117,8 @@ def _parents(module: str) -> set[str]:
     return {".".join(parts[:n]) for n in range(1, len(parts) + 1)}
 
 
-def _problem(loc: tuple[str | int, ...], message: str) -> ValidationError:
+def problem_at(loc: tuple[str | int, ...], message: str) -> ValidationError:
+    """A validation problem at ``loc`` (relative to the model whose validator raises it)."""
     return ValidationError.from_exception_data("config", [
         {"type": PydanticCustomError("config", "{msg}", {"msg": message}), "loc": loc, "input": None}])
 
@@ -124,9 +158,10 @@ class _PluginSection(_Section):
         if "model_path" in info.data and "model_path" in model.model_fields and isinstance(value, dict):
             # The detector section names the model once, at detector.model_path (resolved from the file).
             if "model_path" in value:
-                raise _problem(("model_path",), "set the model file at detector.model_path")
+                raise problem_at(("model_path",), "set the model file at detector.model_path")
             value = {**value, "model_path": info.data["model_path"]}
-        return model.model_validate(value, context=info.context)
+        # The plugin's model need not derive from YamlModel: numbers are checked here as everywhere.
+        return validate_numbers(model, value, lambda v: model.model_validate(v, context=info.context))
 
 
 _OPTIONS_DESCRIPTION = ("Options of the chosen plugin, validated by that plugin's own `Options` model "
@@ -265,10 +300,26 @@ class DiagnosticsSettings(_Section):
     def _lower(cls, value: Any) -> Any:
         return value.lower() if isinstance(value, str) else value
 
+    @field_validator("state_dir")
+    @classmethod
+    def _state_dir_is_a_folder(cls, path: Path) -> Path:
+        problem = not_a_folder(path)
+        if problem:
+            raise ValueError(problem)
+        return path
+
     @model_validator(mode="after")
     def _metrics_need_http(self) -> DiagnosticsSettings:
         if self.prometheus.enabled and not self.http.enabled:
             raise ValueError("prometheus.enabled needs http.enabled: metrics are served by the HTTP status endpoint")
+        return self
+
+    @model_validator(mode="after")
+    def _images_folder(self) -> DiagnosticsSettings:
+        problem = not_a_folder(self.images_dir()) if self.images.enabled else None
+        if problem:
+            key = ("images", "directory") if self.images.directory is not None else ("state_dir",)
+            raise problem_at(key, f"annotated images cannot be written to {self.images_dir()}: {problem}")
         return self
 
     def images_dir(self) -> Path:

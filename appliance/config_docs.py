@@ -40,6 +40,9 @@ Check a file with `carrier-appliance validate-config FILE`: every problem is pri
 `file:line: key.path: message`. `--print-defaults` prints a complete file of defaults,
 `--schema` the JSON schema (for editors). Relative paths are taken from the folder of the
 configuration file. Units are in the key names (`_mm`, `_deg`, `_ms`, `_pct`).
+Numbers are written as numbers (`300`, not `"300"`), yes/no keys as `true` or `false`, and
+`.nan` or `.inf` are refused. A file or folder that a camera reads at start (a dataset, a
+recording) must exist, and the carrier types it names must be in its catalogue.
 Secrets (OPC UA passwords, key files) are not written into this file: the PLC plugin options
 name an environment variable or a file in systemd's `$CREDENTIALS_DIRECTORY`.
 """

@@ -173,11 +173,49 @@ def test_every_bad_file_is_reported_together(tmp_path):
     assert len(problems) == 3
 
 
+def test_not_finite_numbers_are_refused_everywhere(tmp_path):
+    # NaN compares false with everything, so it passed every range and ordering check.
+    def edit(d):
+        d["parts"][0]["max_mm"][2] = float("nan")
+        d["reference_regions"][0]["y_max_mm"] = float("nan")
+        d["length_mm"] = float("inf")
+    path = copy_type(tmp_path, "klt_6280", edit)
+    problems = problems_of(tmp_path)
+    assert len(problems) == 3, problems
+    for key in ("parts[0].max_mm[2]", "reference_regions[0].y_max_mm", "length_mm"):
+        assert any(p.startswith(f"{path}:") and f": {key}: " in p and "finite" in p for p in problems), (key, problems)
+
+
+def test_colour_components_are_0_to_255(tmp_path):
+    path = copy_type(tmp_path, "klt_6280", text_edit=lambda t: t.replace("[[40, 90, 170]", "[[400, 90, 170]"))
+    (problem,) = problems_of(tmp_path)
+    assert problem == (f"{path}:{line_of(path, '[[400, 90, 170]')}: materials.plastic.colours_rgb[0][0]: "
+                       f"Input should be less than or equal to 255")
+
+
+def test_numbers_are_numbers_not_yes_no_or_quoted(tmp_path):
+    path = copy_type(tmp_path, "klt_6280", text_edit=lambda t: t.replace("code: 4", "code: true").replace(
+        "length_mm: 600", 'length_mm: "600"'))
+    problems = problems_of(tmp_path)
+    assert problems == [f"{path}:{line_of(path, 'code: true')}: code: expected an integer, got true (a yes/no value)",
+                        f"{path}:{line_of(path, 'length_mm')}: length_mm: expected a number, got the string '600' "
+                        f"(write numbers without quotes)"]
+
+
+def test_recursive_yaml_alias_is_named(tmp_path):
+    path = copy_type(tmp_path, "klt_6280", text_edit=lambda t: t + "loop: &a [*a]\n")
+    (problem,) = problems_of(tmp_path)
+    assert problem == f"{path}:{line_of(path, 'loop:')}: loop[0]: recursive YAML alias (an anchor used inside itself)"
+
+
 def test_missing_and_empty_folders(tmp_path):
     with pytest.raises(CatalogueError, match="folder does not exist"):
         load_catalogue(tmp_path / "absent")
     with pytest.raises(CatalogueError, match="no carrier type files"):
         load_catalogue(tmp_path)
+    (tmp_path / "a_file").write_text("code: 1\n")
+    with pytest.raises(CatalogueError, match=r"a_file: not a folder \(a carrier catalogue is a folder"):
+        load_catalogue(tmp_path / "a_file")
 
 
 def test_single_file_loader():

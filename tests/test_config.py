@@ -199,6 +199,67 @@ def test_out_of_range_and_not_finite_values(plugins, tmp_path):
     assert problems[0].startswith(f"{path}:2: envelope.yaw_deg: ") and "finite" in problems[0]
     assert problems[1].startswith(f"{path}:3: envelope.depth_mm: ") and "greater than 0" in problems[1]
     assert problems[2] == f"{path}:4: working_range: min_depth_mm (5000) must be below max_depth_mm (4000)"
+    path = write(tmp_path, "plc:\n  handshake: {heartbeat_ms: .nan}\n")  # in every model, whatever its settings
+    assert only_problem(path) == f"{path}:2: plc.handshake.heartbeat_ms: expected a finite number, got nan"
+
+
+def test_numbers_are_numbers_not_yes_no_or_quoted(plugins, tmp_path):
+    # pydantic would read `true` as 1, "300" as 300.0 and "yes" as true: in a YAML file each is a mistake.
+    path = write(tmp_path, """
+        camera:
+          mounting: {z_mm: "300"}
+        plc:
+          options: {port: true}
+          handshake: {request_timeout_ms: false, watchdog_ms: -5}
+        timeouts: {camera_open_timeout_ms: true, camera_frame_timeout_ms: soon}
+        diagnostics:
+          http: {port: "8080", enabled: "yes"}
+          images: {enabled: 1}
+        """)
+    assert problems_of(path) == [
+        f"{path}:2: camera.mounting.z_mm: expected a number, got the string '300' (write numbers without quotes)",
+        f"{path}:4: plc.options.port: expected an integer, got true (a yes/no value)",
+        f"{path}:5: plc.handshake.request_timeout_ms: expected a number, got false (a yes/no value)",
+        f"{path}:5: plc.handshake.watchdog_ms: Input should be greater than 0",
+        f"{path}:6: timeouts.camera_open_timeout_ms: expected an integer, got true (a yes/no value)",
+        f"{path}:6: timeouts.camera_frame_timeout_ms: Input should be a valid integer, unable to parse string as "
+        f"an integer",
+        f"{path}:8: diagnostics.http.enabled: expected true or false, got the string 'yes'",
+        f"{path}:8: diagnostics.http.port: expected an integer, got the string '8080' (write numbers without quotes)",
+        f"{path}:9: diagnostics.images.enabled: expected true or false, got 1 (a number)",
+    ]
+    cfg = load_config(write(tmp_path, "camera: {mounting: {z_mm: 300, x_mm: 10.5}}\nplc: {options: {port: 1502}}\n"))
+    assert cfg.camera.mounting.z_mm == 300 and cfg.plc.options.port == 1502
+
+
+def test_state_dir_that_is_not_a_folder(plugins, tmp_path):
+    (tmp_path / "file").write_text("")
+    path = write(tmp_path, "diagnostics: {state_dir: file, images: {enabled: true}}\n")
+    assert only_problem(path) == f"{path}:1: diagnostics.state_dir: {tmp_path / 'file'} exists and is not a folder"
+    path = write(tmp_path, "diagnostics: {state_dir: file/sub}\n")
+    assert only_problem(path) == f"{path}:1: diagnostics.state_dir: {tmp_path / 'file'} is not a folder"
+    (tmp_path / "state").mkdir()
+    (tmp_path / "state" / "images").write_text("")
+    path = write(tmp_path, "diagnostics:\n  state_dir: state\n  images: {enabled: true}\n")
+    assert only_problem(path) == (f"{path}:2: diagnostics.state_dir: annotated images cannot be written to "
+                                  f"{tmp_path / 'state' / 'images'}: {tmp_path / 'state' / 'images'} exists and "
+                                  f"is not a folder")
+    path = write(tmp_path, "diagnostics:\n  state_dir: state\n  images: {enabled: true, directory: file}\n")
+    assert only_problem(path).startswith(f"{path}:3: diagnostics.images.directory: annotated images cannot be ")
+    # a folder that does not exist yet is created at start
+    cfg = load_config(write(tmp_path, "diagnostics: {state_dir: new/state, images: {enabled: true}}\n"))
+    assert cfg.diagnostics.images_dir() == tmp_path / "new" / "state" / "images"
+
+
+def test_recursive_yaml_alias_and_deep_nesting_are_named(plugins, tmp_path):
+    path = write(tmp_path, "camera: {}\nloop: &a [*a]\n")
+    assert only_problem(path) == f"{path}:2: loop[0]: recursive YAML alias (an anchor used inside itself)"
+    path = write(tmp_path, "envelope: &e {depth_mm: 100, self: *e}\n")
+    assert only_problem(path) == f"{path}:1: envelope.self: recursive YAML alias (an anchor used inside itself)"
+    cfg = load_config(write(tmp_path, "envelope: &e {depth_mm: 150}\nplc: {}\n"))  # an alias used once is fine
+    assert cfg.envelope.depth_mm == 150
+    path = write(tmp_path, "a: " + "[" * 3000 + "]" * 3000 + "\n")
+    assert only_problem(path) == f"{path}: YAML nested too deeply to read"
 
 
 def test_bad_plugin_option_names_options_path_and_line(plugins, tmp_path):
@@ -356,6 +417,63 @@ def test_example_file_loads_with_the_shipped_plugins():
     cfg = load_config(EXAMPLE)
     assert cfg == default_config()
     assert type(cfg.camera.options) is registry.load("cameras", "synthetic").Options
+
+
+def _real_camera(key: str) -> None:
+    try:
+        registry.load("cameras", key)
+    except Exception as exc:
+        pytest.skip(f"camera plugin {key!r} not available: {exc}")
+
+
+def test_camera_files_and_carrier_types_are_checked(tmp_path):
+    # What would leave `run` in CAMERA_FAULT for good is a configuration problem, named by key and line.
+    for key in ("dataset", "realsense-playback", "synthetic"):
+        _real_camera(key)
+    path = write(tmp_path, "camera:\n  plugin: dataset\n  options:\n    path: nowhere\n")
+    assert only_problem(path) == (f"{path}:4: camera.options.path: {tmp_path / 'nowhere'}: "
+                                  f"dataset folder does not exist")
+    path = write(tmp_path, "camera:\n  plugin: realsense-playback\n  options: {path: r.db3}\n")
+    assert only_problem(path) == f"{path}:3: camera.options.path: {tmp_path / 'r.db3'}: recording not found"
+    path = write(tmp_path, "camera:\n  plugin: synthetic\n  options:\n    carrier_types:\n      - euro_pallet\n"
+                           "      - crate\n")
+    assert only_problem(path).startswith(f"{path}:6: camera.options.carrier_types[1]: ['crate'] are not in the "
+                                         f"catalogue {DEFAULT_CATALOGUE_DIR} (known: euro_pallet, ")
+    path = write(tmp_path, "camera:\n  plugin: synthetic\n  options: {catalogue_dir: none}\n")
+    assert only_problem(path) == (f"{path}:3: camera.options.catalogue_dir: carrier catalogue: "
+                                  f"{tmp_path / 'none'}: carrier catalogue folder does not exist")
+    (tmp_path / "set").mkdir()
+    (tmp_path / "r.db3").write_bytes(b"")
+    cfg = load_config(write(tmp_path, "camera: {plugin: dataset, options: {path: set}}\n"))
+    assert cfg.camera.options.path == tmp_path / "set"
+    assert load_config(write(tmp_path, "camera: {plugin: realsense-playback, options: {path: r.db3}}\n"))
+
+
+def test_realsense_stream_size_and_backoff_are_checked(tmp_path):
+    _real_camera("realsense")
+    path = write(tmp_path, "camera:\n  plugin: realsense\n  options:\n    width_px: 1000\n    height_px: 333\n")
+    assert only_problem(path) == (f"{path}:3: camera.options: 1000x333: the D455 streams depth and colour at "
+                                  f"424x240, 480x270, 640x360, 640x480, 848x480, 1280x720")
+    path = write(tmp_path, "camera:\n  plugin: realsense\n  options: {reconnect_initial_ms: 9000, "
+                           "reconnect_max_ms: 1000}\n")
+    assert only_problem(path) == (f"{path}:3: camera.options: reconnect_initial_ms must not exceed "
+                                  f"reconnect_max_ms")
+
+
+def test_validate_config_output_into_a_closed_pipe_is_quiet():
+    # `validate-config FILE | head -3`: the reader is gone before the output is written.
+    import os
+    import subprocess
+    import sys
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "appliance.cli", "validate-config"], cwd=REPO, stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 141 and proc.stderr == ""
 
 
 def test_configuration_doc_is_generated_from_the_models():

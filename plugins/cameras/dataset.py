@@ -12,13 +12,14 @@ import asyncio
 import logging
 import threading
 import time
+from pathlib import Path
 from typing import ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from appliance.camera import CameraSource
 from appliance.catalogue import load_catalogue
-from appliance.config import ConfigPath
+from appliance.config import ConfigPath, from_configuration, options_catalogue
 from appliance.dataset import DatasetReader, SampleRef
 from appliance.domain import RGBDFrame
 from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
@@ -38,6 +39,20 @@ class Options(BaseModel):
     fps: float = Field(0.0, ge=0, le=1000, description="Frames per second; 0: as fast as they can be read.")
     catalogue_dir: ConfigPath | None = Field(None, description="Carrier type folder the dataset's carriers.json "
                                                                "names refer to; none: the built-in catalogue.")
+
+    @field_validator("path")
+    @classmethod
+    def _folder_exists(cls, path: Path, info: ValidationInfo) -> Path:
+        if from_configuration(info) and not path.is_dir():
+            raise ValueError(f"{path}: {'not a folder' if path.exists() else 'dataset folder does not exist'}")
+        return path
+
+    @field_validator("catalogue_dir")
+    @classmethod
+    def _catalogue_loads(cls, directory: Path | None, info: ValidationInfo) -> Path | None:
+        if from_configuration(info) and directory is not None:
+            options_catalogue(directory)
+        return directory
 
 
 class DatasetCamera(CameraSource):

@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from appliance.camera import CameraSource
 from appliance.domain import RGBDFrame
@@ -29,6 +29,12 @@ from appliance.errors import InitialisationError, OperationError, OperationTimeo
 from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, stop_and_bury
 
 log = logging.getLogger(__name__)
+
+
+# Sizes at which the D455 streams both depth (z16) and colour (rgb8), from its datasheet's stream tables
+# (not all tried on a camera here); the service enables both at one size.
+D455_SIZES: tuple[tuple[int, int], ...] = ((424, 240), (480, 270), (640, 360), (640, 480), (848, 480),
+                                           (1280, 720))
 
 
 class _Strict(BaseModel):
@@ -80,11 +86,12 @@ class Options(_Strict):
     serial: str | None = Field(None, min_length=1, description="Serial number of the camera; none: the first "
                                                                "RealSense found.")
     width_px: int = Field(848, ge=160, le=1920,
-                          description="Colour and depth width, pixels (D455: 640, 848, 1280). 848x480 is Intel's "
+                          description="Colour and depth width, pixels; width x height one of the D455's "
+                                      "424x240, 480x270, 640x360, 640x480, 848x480, 1280x720. 848x480 is Intel's "
                                       "optimal depth mode for this camera's imagers; 1280x720 gives far and narrow "
                                       "faces a certain yaw more often still, for about 6 ms more alignment a frame "
                                       "(docs/commissioning.md, section 1).")
-    height_px: int = Field(480, ge=120, le=1080, description="Colour and depth height, pixels (D455: 480, 720, 800).")
+    height_px: int = Field(480, ge=120, le=1080, description="Colour and depth height, pixels (see `width_px`).")
     fps: int = Field(15, ge=1, le=90, description="Frames per second of both streams (D455: 5, 15, 30, 60, 90).")
     filters: FilterOptions = Field(default_factory=FilterOptions, description="Depth post-processing, applied "
                                                                               "before alignment.")
@@ -93,6 +100,15 @@ class Options(_Strict):
     reconnect_initial_ms: int = Field(500, ge=10, le=60000, description="First wait before reopening a lost camera, "
                                                                         "ms; doubles per failed try.")
     reconnect_max_ms: int = Field(8000, ge=10, le=600000, description="Longest wait between reopening tries, ms.")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Options:
+        if (self.width_px, self.height_px) not in D455_SIZES:
+            raise ValueError(f"{self.width_px}x{self.height_px}: the D455 streams depth and colour at "
+                             f"{', '.join(f'{w}x{h}' for w, h in D455_SIZES)}")
+        if self.reconnect_initial_ms > self.reconnect_max_ms:
+            raise ValueError("reconnect_initial_ms must not exceed reconnect_max_ms")
+        return self
 
 
 _HOLE_MODES = {"fill_from_left": 0, "farthest_from_around": 1, "nearest_from_around": 2}

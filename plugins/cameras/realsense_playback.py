@@ -14,12 +14,13 @@ import asyncio
 import logging
 import threading
 import time
+from pathlib import Path
 from typing import Any, ClassVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from appliance.camera import CameraSource
-from appliance.config import ConfigPath
+from appliance.config import ConfigPath, from_configuration
 from appliance.domain import RGBDFrame
 from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
 from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_truth_path,
@@ -52,6 +53,17 @@ class Options(BaseModel):
     mounting_from_ground_truth: bool = Field(
         True, description="Set each frame's vehicle_from_camera from the ground truth (else the configured "
                           "camera mounting applies).")
+
+    @field_validator("path")
+    @classmethod
+    def _recording_exists(cls, path: Path, info: ValidationInfo) -> Path:
+        if not from_configuration(info):
+            return path  # built in code: open() says what is wrong
+        if path.suffix != ".db3":
+            raise ValueError(f"{path}: not a .db3 recording (pyrealsense2 2.59 plays ROS2 .db3 bags)")
+        if not path.is_file():
+            raise ValueError(f"{path}: {'not a file' if path.exists() else 'recording not found'}")
+        return path
 
 
 class RealSensePlaybackCamera(CameraSource):

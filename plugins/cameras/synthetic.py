@@ -18,11 +18,11 @@ from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
 from appliance.camera import CameraSource
 from appliance.catalogue import Catalogue, load_catalogue
-from appliance.config import ConfigPath
+from appliance.config import ConfigPath, from_configuration, options_catalogue, problem_at
 from appliance.domain import RGBDFrame
 from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
 from appliance.recording import FrameGroundTruth
@@ -51,6 +51,21 @@ class Options(BaseModel):
         if not self.start_depth_mm > self.end_depth_mm:
             raise ValueError(f"start_depth_mm ({self.start_depth_mm}) must be larger than end_depth_mm "
                              f"({self.end_depth_mm}): the vehicle drives towards the carrier")
+        return self
+
+    @model_validator(mode="after")
+    def _carrier_types_known(self, info: ValidationInfo) -> Options:
+        if not from_configuration(info) or (self.carrier_types is None and self.catalogue_dir is None):
+            return self
+        try:
+            catalogue = options_catalogue(self.catalogue_dir)
+        except ValueError as exc:
+            raise problem_at(("catalogue_dir",) if self.catalogue_dir else ("carrier_types",), str(exc)) from None
+        unknown = [i for i, name in enumerate(self.carrier_types or []) if catalogue.by_name(name) is None]
+        if unknown:
+            names = [self.carrier_types[i] for i in unknown]  # type: ignore[index]
+            raise problem_at(("carrier_types", unknown[0]), f"{names} are not in the catalogue {catalogue.source} "
+                                                            f"(known: {', '.join(catalogue.names())})")
         return self
 
 

@@ -45,6 +45,14 @@ def test_options_defaults_and_validation():
         o.fps = 30  # type: ignore[misc]
 
 
+def test_options_refuse_sizes_the_d455_cannot_stream_and_a_backoff_that_shrinks():
+    assert Options(width_px=1280, height_px=720).width_px == 1280
+    with pytest.raises(ValidationError, match=r"1000x333: the D455 streams .*640x480, 848x480, 1280x720"):
+        Options(width_px=1000, height_px=333)
+    with pytest.raises(ValidationError, match="reconnect_initial_ms must not exceed reconnect_max_ms"):
+        Options(reconnect_initial_ms=9000, reconnect_max_ms=1000)
+
+
 def _all_fields_described(model, path=""):
     for name, field in model.model_fields.items():
         assert field.description, f"option {path}{name} has no description"
@@ -143,21 +151,21 @@ class FakePipeline:
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory, catalogue):
     path = tmp_path_factory.mktemp("live") / "usb.db3"
-    write_approach_recording(path, make_samples(catalogue, 8, 160, 120))
+    write_approach_recording(path, make_samples(catalogue, 8, 424, 240))
     return path
 
 
 async def test_filters_and_alignment_run_on_real_frames(recording):
     usb = FakeUsb(recording)
-    opts = Options(width_px=160, height_px=120, filters={"decimation": {"enabled": True},
+    opts = Options(width_px=424, height_px=240, filters={"decimation": {"enabled": True},
                                                          "hole_filling": {"enabled": True}})
     async with RealSenseCamera(opts, pipeline_factory=usb.pipeline) as cam:
         for _ in range(3):
             t = time.monotonic()
             f = await cam.frame_after(t, 5.0)
             assert f.timestamp_s > t
-            assert f.depth.shape == (120, 160) and f.color.shape == (120, 160, 3)
-            assert f.intrinsics.width == 160 and f.depth_scale_mm == 1.0
+            assert f.depth.shape == (240, 424) and f.color.shape == (240, 424, 3)
+            assert f.intrinsics.width == 424 and f.depth_scale_mm == 1.0
             assert f.depth.any()
         assert cam.streaming
     assert not cam.streaming
@@ -166,7 +174,7 @@ async def test_filters_and_alignment_run_on_real_frames(recording):
 async def test_usb_drop_is_logged_once_and_recovered_with_backoff(recording, caplog):
     caplog.set_level(logging.INFO, logger="plugins.cameras.realsense")
     usb = FakeUsb(recording)
-    opts = Options(width_px=160, height_px=120, lost_after_ms=200, reconnect_initial_ms=50, reconnect_max_ms=400)
+    opts = Options(width_px=424, height_px=240, lost_after_ms=200, reconnect_initial_ms=50, reconnect_max_ms=400)
     cam = RealSenseCamera(opts, pipeline_factory=usb.pipeline)
     await cam.open()
     try:
@@ -187,7 +195,7 @@ async def test_usb_drop_is_logged_once_and_recovered_with_backoff(recording, cap
 
         usb.plugged = True
         frame = await cam.frame_after(time.monotonic(), 3.0)
-        assert frame.depth.shape == (120, 160)
+        assert frame.depth.shape == (240, 424)
         assert cam.streaming and cam.reconnects == 1
         assert time.monotonic() - t_lost < 3.0
     finally:

@@ -105,6 +105,7 @@ def make_config(**diagnostics):
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp, "appliance.yaml")
+        Path(tmp, "unused.db3").write_bytes(b"")  # a configured recording must exist; it is never opened
         path.write_text("camera: {plugin: realsense-playback, options: {path: unused.db3}}\n")
         cfg = load_config(path)
     if diagnostics:
