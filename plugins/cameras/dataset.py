@@ -32,7 +32,8 @@ log = logging.getLogger(__name__)
 class Options(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    path: ConfigPath = Field(description="Dataset folder in the BOP carrier layout (shared/spec/dataset-format.md).")
+    path: ConfigPath = Field(description="Dataset folder in the BOP carrier layout (shared/spec/dataset-format.md). "
+                                         "An image that cannot be read is skipped, with one warning in the log.")
     split: str | None = Field(None, min_length=1, description="Only this split (e.g. test); none: every split "
                                                               "in name order.")
     loop: bool = Field(True, description="Start again at the first image after the last one.")
