@@ -43,22 +43,26 @@ class _RecursiveAlias(Exception):
 
 
 def _walk(node: yaml.Node, path: KeyPath, lines: dict[KeyPath, int], duplicates: list[str],
-          open_nodes: set[int] | None = None) -> None:
+          open_nodes: set[int] | None = None, walked: set[int] | None = None) -> None:
     # open_nodes: the nodes being walked above this one; meeting one again is an alias used inside its anchor.
+    # walked: the nodes walked already; an alias to one is not walked again (nested aliases would
+    # multiply the walk exponentially; its keys' lines are those under the anchor's own path).
     open_nodes = set() if open_nodes is None else open_nodes
+    walked = set() if walked is None else walked
     if id(node) in open_nodes:
         raise _RecursiveAlias(path, lines.get(path, node.start_mark.line + 1))
-    if not isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+    if not isinstance(node, (yaml.MappingNode, yaml.SequenceNode)) or id(node) in walked:
         return
     open_nodes.add(id(node))
     try:
-        _walk_children(node, path, lines, duplicates, open_nodes)
+        _walk_children(node, path, lines, duplicates, open_nodes, walked)
     finally:
         open_nodes.discard(id(node))
+    walked.add(id(node))
 
 
 def _walk_children(node: yaml.Node, path: KeyPath, lines: dict[KeyPath, int], duplicates: list[str],
-                   open_nodes: set[int]) -> None:
+                   open_nodes: set[int], walked: set[int]) -> None:
     if isinstance(node, yaml.MappingNode):
         for key_node, value_node in node.value:
             key = key_node.value
@@ -69,11 +73,11 @@ def _walk_children(node: yaml.Node, path: KeyPath, lines: dict[KeyPath, int], du
                                   f"key repeated (first at line {lines[path + (key,)]})")
                 continue
             lines[path + (key,)] = line
-            _walk(value_node, path + (key,), lines, duplicates, open_nodes)
+            _walk(value_node, path + (key,), lines, duplicates, open_nodes, walked)
     else:
         for i, item in enumerate(node.value):
             lines[path + (i,)] = item.start_mark.line + 1
-            _walk(item, path + (i,), lines, duplicates, open_nodes)
+            _walk(item, path + (i,), lines, duplicates, open_nodes, walked)
 
 
 def _path_at_error(text: str) -> KeyPath:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import textwrap
+import time
 import typing
 from pathlib import Path
 
@@ -260,6 +261,18 @@ def test_recursive_yaml_alias_and_deep_nesting_are_named(plugins, tmp_path):
     assert cfg.envelope.depth_mm == 150
     path = write(tmp_path, "a: " + "[" * 3000 + "]" * 3000 + "\n")
     assert only_problem(path) == f"{path}: YAML nested too deeply to read"
+
+
+def test_nested_aliases_are_read_in_linear_time(plugins, tmp_path):
+    # nine levels of ten aliases each stand for 10^9 values: walking each use again never ended
+    text = "a0: &a0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(
+        f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n" for i in range(1, 9))
+    path = write(tmp_path, text + "camera: {plugin: synthetic}\n")
+    started = time.monotonic()
+    with pytest.raises(ConfigError) as err:
+        load_config(path)
+    assert time.monotonic() - started < 5
+    assert f"{path}:9: a8: unknown key (not allowed here)" in err.value.problems
 
 
 def test_bad_plugin_option_names_options_path_and_line(plugins, tmp_path):
