@@ -211,8 +211,9 @@ def with_side_in_view(e: EdgeFit | None, outward: int, normal_xy: np.ndarray, rh
 
     The side continues the face's colour and, over the stereo edge fattening, its depth, so the edge
     found lies between the face's corner and ``max_bias_px`` (or the side's visible width, if smaller)
-    outside it: on synthetic frames such edges lie 0.8 px outward on average and up to 3.9 px, three
-    standard deviations out ten times as often as the others. Half that bound is added in quadrature."""
+    outside it: on a synthetic tuning split such edges lay 0.8 px outward on average and up to 3.9 px,
+    and 9.5 % of them more than three standard deviations out (0.6 % of the others). Half that bound
+    is added in quadrature."""
     if e is None or not math.isfinite(e.s_mm):
         return e
     side_mm = side_in_view_mm(e.s_mm, outward, normal_xy, rho, camera_xy, length_mm)
