@@ -41,6 +41,8 @@ from plugins.plc.modbus_server import Block, RegisterServer
 
 log = logging.getLogger(__name__)
 
+READ_HOLDING_REGISTERS = 3  # the function code that reads the request block
+
 # pymodbus logs every failed connect and timed-out request itself, again at each
 # retry; this plugin reports a fault once when it starts and once when it ends.
 # An explicitly configured "pymodbus" logger level is left alone.
@@ -185,7 +187,8 @@ class ModbusLink(PlcLink):
                 reply = await client.write_registers(o.response_base, regs, device_id=o.unit_id)
         except (ModbusException, OSError, TimeoutError) as exc:
             client.close()  # the supervisor notices and reconnects
-            raise OperationError(f"writing the response block to {o.host}:{o.port} failed: {exc}") from exc
+            raise OperationError(f"writing the response block to {o.host}:{o.port} failed: "
+                                 f"{_reason(exc, o.io_timeout_ms)}") from exc
         if reply.isError():
             raise OperationError(f"PLC {o.host}:{o.port} refused the response block write "
                                  f"(FC16 at {o.response_base}, {RESPONSE_COUNT} registers): {reply}")
@@ -231,9 +234,11 @@ class ModbusLink(PlcLink):
                 delay = o.reconnect_min_ms / 1000.0
                 while True:
                     await self._poll(client)
-            except (ModbusException, OSError, OperationError, TimeoutError) as exc:
+            except Exception as exc:  # whatever the PLC sent or did, the link reconnects; it never dies
                 if not faulted:
-                    log.warning("PLC %s:%d unreachable (%s); reconnecting with backoff", o.host, o.port, exc)
+                    expected = isinstance(exc, (ModbusException, OSError, OperationError, TimeoutError))
+                    log.warning("PLC %s:%d unreachable (%s); reconnecting with backoff", o.host, o.port,
+                                _reason(exc, o.io_timeout_ms), exc_info=not expected)
                     faulted = True
             finally:
                 self._connected = False
@@ -254,6 +259,11 @@ class ModbusLink(PlcLink):
         if reply.isError():
             raise OperationError(f"PLC refused reading the request block (FC3 at {o.request_base}, "
                                  f"{REQUEST_COUNT} registers): {reply}")
+        # A reply of another length or function would be decoded as a request it is not.
+        if reply.function_code != READ_HOLDING_REGISTERS or len(reply.registers) != REQUEST_COUNT:
+            raise OperationError(f"PLC answered reading the request block (FC3 at {o.request_base}, "
+                                 f"{REQUEST_COUNT} registers) with function {reply.function_code} and "
+                                 f"{len(reply.registers)} registers")
         self._connected = True  # before the push, so a woken next_request sees it
         self._push(tuple(reply.registers))
 
@@ -261,6 +271,13 @@ class ModbusLink(PlcLink):
         # Fixed period from the start of the last read, not a fixed gap after it.
         elapsed = asyncio.get_running_loop().time() - self._poll_started
         return max(0.0, self.options.poll_period_ms / 1000.0 - elapsed)
+
+
+def _reason(exc: BaseException, io_timeout_ms: float) -> str:
+    """What went wrong, in words: a timeout's own text is empty."""
+    if isinstance(exc, TimeoutError) and not str(exc):
+        return f"no reply within {io_timeout_ms:g} ms (io_timeout_ms)"
+    return str(exc) or type(exc).__name__
 
 
 def _raise_if_cancelling() -> None:

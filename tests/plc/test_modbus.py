@@ -421,3 +421,61 @@ async def test_client_role_close_never_hangs_on_a_read_in_flight():
                 await link.close()
     finally:
         await side.close()
+
+
+class _MisbehavingPlc:
+    """A Modbus server written out by hand (pymodbus would not send a wrong reply): FC3 reads of the
+    request block get zeros, but the first ``bad_replies`` replies in the way ``reply`` says."""
+
+    def __init__(self, reply: str, bad_replies: int = 1) -> None:
+        self.reply, self.bad_left, self.reads = reply, bad_replies, 0
+
+    async def serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while True:
+                tid, _, length, unit = struct.unpack(">HHHB", await reader.readexactly(7))
+                pdu = await reader.readexactly(length - 1)
+                if pdu[0] == 3:
+                    self.reads += 1
+                    count = struct.unpack(">HH", pdu[1:5])[1]
+                    function = 3
+                    if self.bad_left > 0:
+                        self.bad_left -= 1
+                        if self.reply == "silent":
+                            continue
+                        count, function = {"short": (count - 5, 3), "long": (count + 2, 3),
+                                           "other function": (count, 4)}[self.reply]
+                    body = bytes([function, 2 * count]) + b"\x00\x00" * count
+                else:  # FC16 response write: acknowledge address and count
+                    body = pdu[:5]
+                writer.write(struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body)
+                await writer.drain()
+        except (asyncio.IncompleteReadError, ConnectionError):
+            writer.close()
+
+
+@pytest.mark.parametrize("reply, why", [("short", "answered reading the request block"),
+                                        ("long", "answered reading the request block"),
+                                        ("other function", "with function 4"),
+                                        ("silent", "no reply within 200 ms (io_timeout_ms)")])
+async def test_client_role_a_malformed_plc_reply_is_a_fault_the_link_recovers_from(reply, why, caplog):
+    # such a reply used to end the supervisor: no polls, no reconnect, READY left set in the PLC
+    plc = _MisbehavingPlc(reply)
+    server = await asyncio.start_server(plc.serve, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    link = ModbusLink({"role": "client", "port": port, "reconnect_min_ms": 20, "reconnect_max_ms": 40,
+                       "io_timeout_ms": 200})
+    try:
+        async with link:
+            async with asyncio.timeout(5):
+                while not (link.connected and link.reconnects >= 1):
+                    await link.next_request(0.05)
+            reads = plc.reads
+            await link.next_request(0.3)
+            assert plc.reads > reads  # still polling
+            await link.write_response(ResponseBlock())
+    finally:
+        server.close()
+        await server.wait_closed()
+    warned = [r.getMessage() for r in caplog.records if "unreachable" in r.getMessage()]
+    assert warned and why in warned[0]
