@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -154,8 +155,8 @@ def _camera_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.seconds < 0:
-        raise ConfigError("--seconds must be >= 0")
+    if not (args.seconds >= 0 and math.isfinite(args.seconds)):  # nan would never stop
+        raise ConfigError(f"--seconds must be >= 0 and finite, got {args.seconds:g}")
     rec = LiveRecording(args.output, **_camera_args(args))
     rec.start()
     stop = threading.Event()

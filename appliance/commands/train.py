@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from appliance.catalogue import load_catalogue
+from appliance.commands._args import output_folder, positive_int, positive_number
 from appliance.errors import ApplianceError, PluginUnavailable
 
 log = logging.getLogger(__name__)
@@ -28,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("datasets", nargs="*", metavar="DATASET[:SPLIT]", help="training data (split default: train)")
     p.add_argument("--val", action="append", default=[], metavar="DATASET[:SPLIT]",
                    help="validation data (default: split 'val' of the first dataset)")
-    p.add_argument("--generate", type=int, metavar="N", help="first generate N training frames (and N/10 validation "
+    p.add_argument("--generate", type=positive_int, metavar="N", help="first generate N training frames (and N/10 validation "
                    "frames) of every catalogue type with the synthetic generator, under OUT/data")
     p.add_argument("--seed", type=int, default=1, help="generator seed of the training data; validation uses seed+1")
     p.add_argument("--types", nargs="+", help="carrier types to generate (default: all of the catalogue)")
@@ -39,15 +40,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="heatmap + soft-argmax (shipped) or the study's fully connected regression")
     p.add_argument("--no-colour", action="store_true", help="ablation: depth branch only")
     p.add_argument("--no-depth", action="store_true", help="ablation: colour branch only")
-    p.add_argument("--channels", type=int, default=12, help="base filter count")
-    p.add_argument("--epochs", type=int, default=20)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--variants", type=int, default=4, help="cached crops per frame (expected pose re-sampled)")
-    p.add_argument("--limit", type=int, help="use at most this many frames per training dataset")
-    p.add_argument("--val-limit", type=int, default=400, help="validation frames used")
-    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    p.add_argument("--max-minutes", type=float, help="stop after the epoch that passes this much training time")
+    p.add_argument("--channels", type=positive_int, default=12, help="base filter count")
+    p.add_argument("--epochs", type=positive_int, default=20)
+    p.add_argument("--batch-size", type=positive_int, default=32)
+    p.add_argument("--lr", type=positive_number, default=2e-3)
+    p.add_argument("--variants", type=positive_int, default=4, help="cached crops per frame (expected pose re-sampled)")
+    p.add_argument("--limit", type=positive_int, help="use at most this many frames per training dataset")
+    p.add_argument("--val-limit", type=positive_int, default=400, help="validation frames used")
+    p.add_argument("--threads", type=positive_int, default=2, help="torch CPU threads")
+    p.add_argument("--max-minutes", type=positive_number, help="stop after the epoch that passes this much training time")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--cache-dir", type=Path, help="where cropped samples are cached (default OUT/cache)")
     p.add_argument("--ship", action="store_true", help="copy the exported model and sidecar to appliance/data/models/")
@@ -86,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
     except ModuleNotFoundError as exc:
         raise PluginUnavailable(f"training needs the Python package {exc.name!r}: pip install "
                                 f"'carrier-appliance[train]' (torch CPU 2.13.0, onnx, matplotlib)") from exc
+    if args.no_colour and args.no_depth:
+        raise ApplianceError("train: --no-colour and --no-depth together leave the network no input")
+    output_folder(args.out, "--out")  # before generating or cropping for minutes
     catalogue = load_catalogue(args.catalogue)
     train_sets = [_split(d, "train") for d in args.datasets]
     val_sets = [_split(d, "val") for d in args.val]
@@ -110,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         val_sets = [(train_sets[0][0], "val")]
     for root, _ in train_sets + val_sets:
         if not Path(root).is_dir():
-            raise ApplianceError(f"train: dataset folder {root} does not exist")
+            raise ApplianceError(f"train: dataset folder {root} " + ("is not a folder" if Path(root).exists()
+                                                                     else "does not exist"))
     provenance.update(_dataset_provenance(train_sets, val_sets))
     cfg = TrainConfig(train=train_sets, val=val_sets, out_dir=str(args.out), model_name=args.name, head=args.head,
                       channels=args.channels, use_colour=not args.no_colour, use_depth=not args.no_depth,

@@ -51,6 +51,7 @@ def test_no_camera_names_the_problem(tmp_path, capsys):
     (["x.bag"], "must end in .db3"),
     (["x.db3", "--fps", "500"], "fps: Input should be less than or equal to 90"),
     (["x.db3", "--seconds", "-1"], "--seconds must be >= 0"),
+    (["x.db3", "--seconds", "nan"], "--seconds must be >= 0 and finite, got nan"),
 ])
 def test_bad_arguments_are_named(tmp_path, capsys, argv, message):
     argv = [str(tmp_path / argv[0])] + argv[1:]

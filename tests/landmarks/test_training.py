@@ -82,3 +82,33 @@ def test_network_rejects_impossible_configurations():
         LandmarkNet(use_colour=False, use_depth=False)
     with pytest.raises(ValueError, match="head"):
         LandmarkNet(head="transformer")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--threads", "0"], "--threads: 0 is less than 1"),
+    (["--batch-size", "0"], "--batch-size: 0 is less than 1"),
+    (["--epochs", "-2"], "--epochs: -2 is less than 1"),
+    (["--lr", "-1"], "--lr: -1 must be a number above 0"),
+    (["--channels", "0"], "--channels: 0 is less than 1"),
+    (["--generate", "-5"], "--generate: -5 is less than 1"),
+])
+def test_train_refuses_numbers_out_of_range_before_any_work(args, message, capsys):
+    # before: tracebacks, some only after minutes of cropping
+    from appliance.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(["train", "some_dataset", *args])
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_train_refuses_contradictions_and_bad_folders_before_any_work(tmp_path, capsys):
+    from appliance.cli import main
+
+    a_file = tmp_path / "afile"
+    a_file.write_text("x")
+    assert main(["train", str(tmp_path), "--no-colour", "--no-depth", "--out", str(tmp_path / "o")]) == 2
+    assert "leave the network no input" in capsys.readouterr().err
+    assert main(["train", str(tmp_path), "--out", str(a_file)]) == 2
+    assert f"--out {a_file}: exists and is not a folder" in capsys.readouterr().err
+    assert main(["train", str(a_file), "--out", str(tmp_path / "o")]) == 2
+    assert f"dataset folder {a_file} is not a folder" in capsys.readouterr().err
