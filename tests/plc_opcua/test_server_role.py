@@ -132,11 +132,19 @@ async def test_detect_method_is_served_in_turn_and_leaves_the_response_alone(pee
             client = a._client
             ns = await client.get_namespace_index(NS)
             obj = client.get_node(ua.NodeId("CarrierDetection", ns))
-            with pytest.raises(ua.UaStatusCodeError) as refused:
-                await obj.call_method(ua.NodeId("CarrierDetection.Detect", ns), ua.Variant(1.5, ua.VariantType.Double),
-                                      ua.Variant(1.0, ua.VariantType.Float), ua.Variant(0.0, ua.VariantType.Float),
-                                      ua.Variant(0.0, ua.VariantType.Float))
-            assert refused.value.code == ua.StatusCodes.BadInvalidArgument
+            f = ua.VariantType.Float
+            good = [ua.Variant(1, ua.VariantType.UInt16), ua.Variant(1000.0, f), ua.Variant(0.0, f),
+                    ua.Variant(0.0, f)]
+            for i, wrong in ((0, ua.Variant(1.5, ua.VariantType.Double)),
+                             (0, ua.Variant(1, ua.VariantType.Int32)),  # converted before: a -1 became 65535
+                             (0, ua.Variant(-1, ua.VariantType.Int16)),
+                             (1, ua.Variant(1000.0, ua.VariantType.Double)),  # converted before
+                             (2, ua.Variant([0.0], f))):  # an array
+                args = list(good)
+                args[i] = wrong
+                with pytest.raises(ua.UaStatusCodeError) as refused:
+                    await obj.call_method(ua.NodeId("CarrierDetection.Detect", ns), *args)
+                assert refused.value.code == ua.StatusCodes.BadInvalidArgument, wrong
             assert len(seen) == 3
     finally:
         appliance.set_detect_handler(None)

@@ -222,12 +222,15 @@ class ServerRole:
         checks = [ua.StatusCode() for _ in args]
         values: list[float] = []
         for i, (arg, variant) in enumerate(zip(DETECT_INPUTS, args)):
-            try:
-                values.append(from_value("carrier_type" if i == 0 else "expected_depth", variant.Value))
-            except ValueError:
+            # exactly the declared type, as for the Request variables: a Double, an Int32 or an array
+            # is a PLC program that does not match the interface, not a value to convert
+            want = ua.VariantType(arg.DataType.Identifier)
+            if variant.VariantType is not want or variant.is_array:
                 checks[i] = ua.StatusCode(ua.StatusCodes.BadTypeMismatch)
-                _log.warning("Detect: argument %s=%r is not a %s", arg.Name, variant.Value,
-                             "UInt16" if i == 0 else "Float")
+                _log.warning("Detect: argument %s=%r (%s%s) is not a %s", arg.Name, variant.Value,
+                             variant.VariantType.name, " array" if variant.is_array else "", want.name)
+                continue
+            values.append(from_value("carrier_type" if i == 0 else "expected_depth", variant.Value))
         if any(not c.is_good() for c in checks):
             return ua.CallMethodResult(StatusCode=ua.StatusCode(ua.StatusCodes.BadInvalidArgument),
                                        InputArgumentResults=checks)
