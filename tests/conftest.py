@@ -45,3 +45,16 @@ async def no_leaked_tasks():
     for t in pending:
         t.cancel()
     pytest.fail(f"test leaked asyncio tasks: {names}")
+
+
+@pytest.fixture
+def argument_error(capsys):
+    """Runs a command line that argparse must refuse (exit 2) and gives what it printed on stderr."""
+    def refused(argv: list[str]) -> str:
+        from appliance.cli import main
+
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2
+        return capsys.readouterr().err
+    return refused

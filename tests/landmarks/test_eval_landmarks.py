@@ -84,16 +84,14 @@ def test_misplace_moves_every_request_beyond_the_envelope(tiny_model, tiny_datas
                  "--paper-model", "none", "--misplace", "2:1"]) == 2
 
 
-def test_eval_landmarks_names_an_option_out_of_its_limits(tiny_dataset, capsys):
+def test_eval_landmarks_names_an_option_out_of_its_limits(tiny_dataset, capsys, argument_error):
     for option, value in (("--threads", "0"), ("--max-passes", "0"), ("--refine-passes", "9"),
                           ("--place-unsure-below", "2")):
         assert main(["eval-landmarks", str(tiny_dataset), "--split", "val", option, value]) == 2
         err = capsys.readouterr().err
         assert err.startswith(f"carrier-appliance eval-landmarks: error: {option} ") and "validation error" not in err
     for limit in ("0", "-1"):
-        with pytest.raises(SystemExit) as exc:
-            main(["eval-landmarks", str(tiny_dataset), "--split", "val", "--limit", limit])
-        assert exc.value.code == 2 and "--limit" in capsys.readouterr().err
+        assert "--limit" in argument_error(["eval-landmarks", str(tiny_dataset), "--split", "val", "--limit", limit])
 
 
 def test_eval_landmarks_checks_output_paths_before_the_run(tiny_model, tiny_dataset, tmp_path, capsys):

@@ -92,13 +92,9 @@ def test_network_rejects_impossible_configurations():
     (["--channels", "0"], "--channels: 0 is less than 1"),
     (["--generate", "-5"], "--generate: -5 is less than 1"),
 ])
-def test_train_refuses_numbers_out_of_range_before_any_work(args, message, capsys):
+def test_train_refuses_numbers_out_of_range_before_any_work(args, message, argument_error):
     # before: tracebacks, some only after minutes of cropping
-    from appliance.cli import main
-
-    with pytest.raises(SystemExit) as stop:
-        main(["train", "some_dataset", *args])
-    assert stop.value.code == 2 and message in capsys.readouterr().err
+    assert message in argument_error(["train", "some_dataset", *args])
 
 
 def test_train_refuses_contradictions_and_bad_folders_before_any_work(tmp_path, capsys):

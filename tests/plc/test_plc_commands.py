@@ -130,7 +130,5 @@ async def test_bench_plc_counts_every_answer(role):
     (["--continuous", "-3"], "--continuous: -3 must be a number of at least 0"),
     (["--connect-timeout-s", "nan"], "--connect-timeout-s: nan must be a number above 0"),
 ])
-def test_plc_sim_refuses_values_a_plc_could_not_send_before_connecting(args, message, capsys):
-    with pytest.raises(SystemExit) as stop:
-        cli.main(["plc-sim", *args])
-    assert stop.value.code == 2 and message in capsys.readouterr().err
+def test_plc_sim_refuses_values_a_plc_could_not_send_before_connecting(args, message, argument_error):
+    assert message in argument_error(["plc-sim", *args])

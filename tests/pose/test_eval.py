@@ -201,13 +201,11 @@ def test_eval_sweep_needs_our_method(tmp_path, capsys, catalogue):
     assert "--method ours or both" in capsys.readouterr().err
 
 
-def test_eval_refuses_a_limit_below_one(tmp_path, capsys, catalogue):
+def test_eval_refuses_a_limit_below_one(tmp_path, argument_error, catalogue):
     ds = tmp_path / "ds"
     generate(ds, 1, seed=1, split="test", resolution=(640, 480), catalogue=catalogue)
     for limit in ("0", "-1"):  # as slices, these scored every frame and all but the last
-        with pytest.raises(SystemExit) as exc:
-            main(["eval", str(ds), "--detector", "oracle", "--limit", limit])
-        assert exc.value.code == 2 and "--limit" in capsys.readouterr().err
+        assert "--limit" in argument_error(["eval", str(ds), "--detector", "oracle", "--limit", limit])
 
 
 def test_eval_that_scores_no_frame_fails_and_says_why(tmp_path, capsys, catalogue):

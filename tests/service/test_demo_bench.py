@@ -102,10 +102,8 @@ def test_demo_asks_no_continuous_request_that_would_outlast_the_approach():
     (["--continuous", "--report-every-s", "0"], "--report-every-s: 0 must be a number above 0"),
     (["--poll-ms", "inf"], "--poll-ms: inf must be a number above 0"),
 ])
-def test_bench_refuses_counts_and_periods_out_of_range_before_starting(args, message, capsys):
-    with pytest.raises(SystemExit) as stop:
-        main(["bench", *args])
-    assert stop.value.code == 2 and message in capsys.readouterr().err
+def test_bench_refuses_counts_and_periods_out_of_range_before_starting(args, message, argument_error):
+    assert message in argument_error(["bench", *args])
 
 
 async def test_a_recording_that_cannot_be_played_ends_the_start_naming_why(tmp_path):

@@ -218,14 +218,12 @@ def test_reader_names_the_file_and_image_of_an_unknown_requested_type(small_data
         _read_all(ds, catalogue)
 
 
-def test_preview_refuses_bad_arguments_before_reading(small_dataset, tmp_path, capsys):
+def test_preview_refuses_bad_arguments_before_reading(small_dataset, tmp_path, capsys, argument_error):
     for out, message in ((tmp_path, "--out"), (tmp_path / "pv.txt", ".png")):
         assert main(["preview", str(small_dataset), "--out", str(out)]) == 2
         assert message in capsys.readouterr().err
     for count in ("0", "-3"):
-        with pytest.raises(SystemExit) as exc:
-            main(["preview", str(small_dataset), "--count", count])
-        assert exc.value.code == 2 and "--count" in capsys.readouterr().err
+        assert "--count" in argument_error(["preview", str(small_dataset), "--count", count])
     assert not (small_dataset / "preview.png").exists()
 
 
