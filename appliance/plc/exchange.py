@@ -278,7 +278,8 @@ class PlcExchange:
         except (OperationError, TimeoutError) as exc:
             self.stats.write_errors += 1
             if self._link_up:
-                self._link_lost(f"response write failed: {exc}")
+                why = str(exc) or f"no answer within {self._write_timeout_s * 1000:.0f} ms"  # a bare timeout
+                self._link_lost(f"response write failed: {why}")
 
     async def _reader(self) -> None:
         faulted = False

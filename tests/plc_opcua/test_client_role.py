@@ -186,3 +186,43 @@ async def test_reconnect_after_the_plc_restarts_loses_no_request_and_answers_non
             assert link._impl.connects == 2
     finally:
         await peer.call(plc.close())
+
+
+async def test_each_new_reason_the_plc_is_unusable_is_a_warning(peer, caplog):
+    # The appliance often starts first: "connection refused" is the first reason, and the one that
+    # keeps the link down (a node of the wrong type) came after it only at INFO.
+    port = free_port()
+    options = client_options(port, node_ids={"carrier_type": "nsu=urn:carrier-appliance;s=Other.carrier_type_text"})
+    side = OpcUaServerSide(client_options(port))
+
+    async def start_plc_with_a_text_node() -> None:
+        await side.open()
+        ns = await side.server.get_namespace_index("urn:carrier-appliance")
+        var = await side.server.nodes.objects.add_variable(ua.NodeId("Other.carrier_type_text", ns),
+                                                           "carrier_type_text", ua.Variant("", ua.VariantType.String))
+        await var.set_writable()
+
+    caplog.set_level(logging.WARNING, logger="plugins.plc.opcua.client_role")
+
+    def warned() -> list[str]:
+        return [r.getMessage() for r in caplog.records if "usable" in r.getMessage()]
+
+    try:
+        async with OpcUaLink(options):
+            await eventually(lambda: warned())
+            await peer.call(start_plc_with_a_text_node())
+            await eventually(lambda: any("String" in text for text in warned()))
+    finally:
+        await peer.call(side.close())
+    texts = warned()
+    assert "String" not in texts[0] and any("carrier_type" in t and "String" in t for t in texts[1:])
+    assert len(texts) == len(set(t.split(": ", 1)[1] for t in texts))  # each reason once
+
+
+def test_a_negative_value_wraps_to_uint16_only_on_an_int16_node():
+    from plugins.plc.opcua.address import from_value
+
+    assert from_value("control", -1, ua.VariantType.Int16) == 0xFFFF  # a Siemens INT holding the bits
+    assert from_value("control", -1) == 0xFFFF  # node type unknown: as before
+    with pytest.raises(ValueError, match="outside 0..65535"):
+        from_value("control", -1, ua.VariantType.Int32)  # was REQUEST and CONTINUOUS set

@@ -124,15 +124,18 @@ def to_variant(field: str, value: float, vtype: ua.VariantType) -> ua.Variant:
     raise ValueError(f"{field}: nodes of type {vtype.name} cannot hold this field")
 
 
-def from_value(field: str, value: object) -> float | int:
-    """A value read from the PLC as the field's Python type; ValueError when it is unusable."""
+def from_value(field: str, value: object, node_type: ua.VariantType | None = None) -> float | int:
+    """A value read from the PLC as the field's Python type; ValueError when it is unusable.
+
+    A negative value is taken as the uint16 bits of an Int16 node (a Siemens INT); on a node known
+    to be of a wider type (``node_type``) it is out of range: -1 on an Int32 control is not 0xFFFF."""
     if field in FLOAT_FIELDS:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{field}: {value!r} is not a number")
         return float(value)
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{field}: {value!r} is not an integer")
-    if -0x8000 <= value < 0:
+    if -0x8000 <= value < 0 and node_type in (None, ua.VariantType.Int16):
         value += 0x10000  # Int16 node holding uint16 bits
     if not 0 <= value <= 0xFFFF:
         raise ValueError(f"{field}: {value} is outside 0..65535")

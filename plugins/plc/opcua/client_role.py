@@ -102,12 +102,14 @@ class ClientRole:
         self._attempted = asyncio.Event()
         self._up = asyncio.Event()
         self._fault: str | None = None
+        self._fault_reasons: set[str] = set()  # the reasons this fault has logged
         self._closing = False
         self._trust: TrustList | None = None  # kept across attempts: a refusal is logged once
         self._lost_reason = ""
         self._by_node: dict[ua.NodeId, str] = {}
         self._response_nodes: dict[str, ua.NodeId] = {}
         self._response_types: dict[str, ua.VariantType] = {}
+        self._request_types: dict[str, ua.VariantType] = {}
         self._values: dict[str, object] = {}
         self._bad: set[str] = set()
         self._batch: list[tuple[str, object, bool]] = []
@@ -203,12 +205,15 @@ class ClientRole:
             delay = min(delay * 2, self.options.reconnect_max_ms / 1000)
 
     def _note_fault(self, text: str) -> None:
-        # Once when the fault starts; a changed reason while it lasts only at INFO.
+        # Each reason once while the fault lasts: the first is often only "connection refused" (the PLC
+        # still starting), and the one that keeps the link down (a node of the wrong type) comes after.
         if self._fault is None:
+            self._fault_reasons = set()
             _log.warning("OPC UA: PLC at %s not usable: %s; retrying with backoff up to %.1f s",
                          connect_url(self.options.effective_endpoint), text, self.options.reconnect_max_ms / 1000)
-        elif text != self._fault:
-            _log.info("OPC UA: PLC at %s still not usable: %s", connect_url(self.options.effective_endpoint), text)
+        elif text not in self._fault_reasons:
+            _log.warning("OPC UA: PLC at %s still not usable: %s", connect_url(self.options.effective_endpoint), text)
+        self._fault_reasons.add(text)
         self._fault = text
 
     async def _on_connection_lost(self, exc: Exception) -> None:
@@ -241,6 +246,7 @@ class ClientRole:
         self._by_node = {nodes[n]: n for n in REQUEST_FIELDS}
         self._response_nodes = {n: nodes[n] for n in RESPONSE_FIELDS}
         self._response_types = {n: vtypes[n] for n in RESPONSE_FIELDS}
+        self._request_types = {n: vtypes[n] for n in REQUEST_FIELDS}
         self._written = None  # the PLC may have restarted: write the whole block again
         if self._wanted is not None:
             async with self._write_lock:
@@ -322,7 +328,7 @@ class ClientRole:
         try:
             if not good:
                 raise ValueError("the PLC reports a bad status for it")
-            self._values[name] = from_value(name, value)
+            self._values[name] = from_value(name, value, self._request_types.get(name))
         except ValueError as exc:
             if name not in self._bad:
                 _log.warning("request variable %s is unusable (%s); requests get BAD_REQUEST until it is "
