@@ -43,6 +43,9 @@ TARGET_P50_MS = 15.0
 TARGET_P99_MS = 30.0
 BENCH_FPS = 30
 SAMPLE_EVERY_REQUESTS = 100  # single-shot: RSS and descriptors sampled this often
+# Continuous mode keeps up when at least this share of the camera's frames is answered (a skipped frame
+# now and then is the pipeline thread finishing just after the next frame arrived).
+KEEP_UP_SHARE = 0.95
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -108,7 +111,8 @@ class Observed:
     arrived: dict[int, float] = field(default_factory=dict)
     frame_ts: dict[int, float] = field(default_factory=dict)
     first: dict[int, DetectionResult] = field(default_factory=dict)
-    stream: list[tuple[float, float, int]] = field(default_factory=list)  # (t, processing_ms, code)
+    # (t, processing_ms, code, CPU ms of the tracker, CPU ms of the pipeline thread): NaN when not tracked
+    stream: list[tuple[float, float, int, float, float]] = field(default_factory=list)
 
     def __call__(self, request: DetectionRequest, result: DetectionResult, frame: RGBDFrame | None,
                  arrived: float) -> None:
@@ -118,7 +122,8 @@ class Observed:
             self.arrived[rid] = arrived
             if frame is not None:
                 self.frame_ts[rid] = frame.timestamp_s
-        self.stream.append((time.monotonic(), result.processing_ms, int(result.code)))
+        self.stream.append((time.monotonic(), result.processing_ms, int(result.code),
+                            result.stage_ms.get("tracking_cpu", math.nan), result.stage_ms.get("thread_cpu", math.nan)))
 
 
 def _cpu_ticks() -> tuple[int, int]:
@@ -330,9 +335,11 @@ async def _continuous(args, service, side, obs: Observed) -> int:
         return 1
     obs.stream.clear()
     print(f"\ncontinuous: one request held {args.duration_s:g} s, camera {BENCH_FPS} fps; a line every {every:g} s")
-    print(f"{'t_s':>7} {'results/s':>9} {'frames/s':>8} {'p50_ms':>7} {'p99_ms':>7} {'max_ms':>7} {'rss_MB':>7} "
-          f"{'fds':>4} {'cam_MB':>7} {'cam_fd':>6} {'steal_%':>7}  codes")
-    ticks_prev = _cpu_ticks()
+    print(f"{'t_s':>7} {'results/s':>9} {'frames/s':>8} {'skipped':>7} {'cpu_ms':>6} {'p50_ms':>7} {'p99_ms':>7} "
+          f"{'max_ms':>7} {'rss_MB':>7} {'fds':>4} {'cam_MB':>7} {'cam_fd':>6} {'steal_%':>7}  codes")
+    print("  (skipped: camera frames not answered; cpu_ms: the appliance's CPU time per result, all its threads; "
+          "p50/p99/max: frame captured -> result)")
+    ticks_prev = ticks0 = _cpu_ticks()
     t_start = time.monotonic()
     cpu0 = (_cpu_s(), _cpu_s(getattr(service.camera, "pid", None) or "self"))
     samples: list[Sample] = []
@@ -341,6 +348,9 @@ async def _continuous(args, service, side, obs: Observed) -> int:
     next_report = t_start + every
     seen = 0
     frames_prev, t_prev = frames0, t_start
+    cpu_prev = cpu0[0]
+    tracking_cpu: list[float] = []
+    thread_cpu: list[float] = []
     while True:
         now = time.monotonic()
         if now >= t_start + args.duration_s:
@@ -353,12 +363,20 @@ async def _continuous(args, service, side, obs: Observed) -> int:
             chunk = obs.stream[:]
             del obs.stream[:len(chunk)]  # keep the bench's own memory flat over long runs
             seen += len(chunk)
-            proc = [p for _, p, _ in chunk if p > 0]
+            proc = [p for _, p, _, _, _ in chunk if p > 0]
             codes: dict[str, int] = {}
-            for _, _, c in chunk:
+            for _, _, c, tr, th in chunk:
                 codes[ResultCode(c).name] = codes.get(ResultCode(c).name, 0) + 1
+                if math.isfinite(tr):
+                    tracking_cpu.append(tr)
+                if math.isfinite(th):
+                    thread_cpu.append(th)
             rate = len(chunk) / (t - t_prev)
-            fps = (service.hub.frames - frames_prev) / (t - t_prev)
+            frames_now = service.hub.frames - frames_prev
+            fps = frames_now / (t - t_prev)
+            cpu_now = _cpu_s()
+            cpu_ms = 1000.0 * (cpu_now - cpu_prev) / len(chunk) if chunk else math.nan
+            cpu_prev = cpu_now
             sample = Sample.take(service, t_start)
             samples.append(sample)
             rss = sample.rss_mb
@@ -366,7 +384,8 @@ async def _continuous(args, service, side, obs: Observed) -> int:
             steal, ticks_prev = _steal_pct(ticks_prev, ticks), ticks
             p = np.percentile(proc, (50, 99)) if proc else (math.nan, math.nan)
             windows.append((rate, fps, p[0], p[1], rss))
-            print(f"{t - t_start:7.0f} {rate:9.1f} {fps:8.1f} {p[0]:7.1f} {p[1]:7.1f} "
+            print(f"{t - t_start:7.0f} {rate:9.1f} {fps:8.1f} {max(frames_now - len(chunk), 0):7d} {cpu_ms:6.1f} "
+                  f"{p[0]:7.1f} {p[1]:7.1f} "
                   f"{max(proc) if proc else math.nan:7.1f} {rss:7.1f} {sample.fds:4d} {sample.camera_rss_mb:7.1f} "
                   f"{sample.camera_fds:6d} {steal:7.1f}  "
                   + ", ".join(f"{n} {c}" for c, n in sorted(codes.items())), flush=True)
@@ -386,7 +405,34 @@ async def _continuous(args, service, side, obs: Observed) -> int:
               f"RSS first {rss[0]:.1f} MB -> last {rss[-1]:.1f} MB ({rss[-1] - rss[0]:+.1f} MB)"
               if p50s else "no latencies recorded")
         _print_resources(service, samples, cpu0, time.monotonic() - t_start)
+        _print_keep_up(service, seen, frames_total, time.monotonic() - t_start, cpu0, ticks0, tracking_cpu,
+                       thread_cpu)
     return 0
+
+
+def _print_keep_up(service, results: int, frames: int, wall_s: float, cpu0: tuple[float, float],
+                   ticks0: tuple[int, int], tracking_cpu: list[float], thread_cpu: list[float]) -> None:
+    """Whether continuous mode kept up with the camera here, and the CPU figures that say whether it would on
+    a machine with a core free for it (a loaded machine shows the first low without the second being high)."""
+    period_ms = 1000.0 / BENCH_FPS
+    share = results / max(frames, 1)
+    own_ms = 1000.0 * (_cpu_s() - cpu0[0]) / max(results, 1)
+    pid = getattr(service.camera, "pid", None)
+    camera_ms = 1000.0 * (_cpu_s(pid) - cpu0[1]) / max(frames, 1) if pid else math.nan
+    print(f"keep-up at {BENCH_FPS} fps: {results} results for {frames} camera frames ({frames / wall_s:.1f} frames/s "
+          f"delivered), {max(frames - results, 0)} skipped, {100.0 * share:.1f} % answered: "
+          + ("KEPT UP" if share >= KEEP_UP_SHARE else f"did NOT keep up (needs >= {100 * KEEP_UP_SHARE:.0f} %)"))
+    parts = [f"appliance {own_ms:.1f} ms per result (all its threads)"]
+    if math.isfinite(camera_ms):
+        parts.append(f"camera process {camera_ms:.1f} ms per frame")
+    for name, vals in (("pipeline thread", thread_cpu), ("tracking", tracking_cpu)):
+        if vals:
+            p50, p99 = np.percentile(vals, (50, 99))
+            parts.append(f"{name} p50 {p50:.2f} / p99 {p99:.2f} ms")
+    print(f"  CPU time: {'; '.join(parts)}; frame period {period_ms:.1f} ms")
+    print(f"  machine: load average {os.getloadavg()[0]:.2f}, CPU steal {_steal_pct(ticks0, _cpu_ticks()):.1f} % "
+          f"over the run; the pipeline thread's CPU per frame at or under the frame period is what keeping up "
+          f"needs on a machine with a core free for it")
 
 
 async def _bench(args: argparse.Namespace) -> int:

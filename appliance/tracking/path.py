@@ -28,11 +28,16 @@ class ContinuousPath:
     def process(self, frame: RGBDFrame, request: DetectionRequest, vehicle_from_camera: RigidTransform | None = None,
                 hint: np.ndarray | None = None) -> Fused:
         """This frame's result for ``request``, fused with the earlier frames of its track (blocking)."""
+        start_cpu = time.thread_time_ns()
         trace = self.pipeline.process_traced(frame, request, vehicle_from_camera, hint)
         t0, c0 = time.perf_counter(), time.thread_time_ns()
         fused = self.tracker.update(request, frame.timestamp_s, trace.result, trace.raw_pose)
-        self.last_cpu_ms = (time.thread_time_ns() - c0) / 1e6  # without the waits of a loaded machine
-        stage = {**fused.result.stage_ms, "tracking": (time.perf_counter() - t0) * 1000.0}
+        end_cpu = time.thread_time_ns()
+        self.last_cpu_ms = (end_cpu - c0) / 1e6  # without the waits of a loaded machine
+        # CPU times say what the work costs whatever the machine's load (bench --continuous prints them);
+        # the thread's excludes the detector's own worker threads, which the process total includes.
+        stage = {**fused.result.stage_ms, "tracking": (time.perf_counter() - t0) * 1000.0,
+                 "tracking_cpu": self.last_cpu_ms, "thread_cpu": (end_cpu - start_cpu) / 1e6}
         fused.result = dataclasses.replace(fused.result, stage_ms=stage)
         fused.raw_pose = trace.raw_pose
         self.last = fused

@@ -71,6 +71,9 @@ def test_bench_prints_the_latency_breakdown_and_the_continuous_table(capsys, tmp
     assert len(rows) == 2, out  # one line a second: results/s, frames/s, latency, RSS
     assert all(re.search(r" \d+ +[\d.]+ +\d+ +[\d.]+ ", r) for r in rows), rows  # fds, camera MB and fds
     assert "% of the frames answered" in out
+    # what judging keep-up needs on a loaded machine: frames skipped and CPU time per result and per frame
+    assert re.search(r"keep-up at 30 fps: \d+ results for \d+ camera frames .*\d+ skipped", out), out
+    assert re.search(r"CPU time: appliance [\d.]+ ms per result .*tracking p50 [\d.]+ / p99 [\d.]+ ms", out), out
 
 
 def test_demo_asks_no_continuous_request_that_would_outlast_the_approach():
