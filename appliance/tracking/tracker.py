@@ -55,6 +55,14 @@ MANOEUVRE_NOISE_SCALE = 15.0
 REFUSED_NIS_CAP = 2.0
 # A new track's prior on the vehicle's speed and yaw rate: the top speed is this many sigmas.
 TOP_SPEED_SIGMAS = 2.0
+# A frame's random part is never taken below this share of its whole sigma (a frame whose sigma is all
+# the camera's would otherwise weigh without limit).
+RANDOM_SHARE_FLOOR = 0.05
+# A frame fused without its offset (a side edge not found) understates its own depth and yaw noise: on the
+# tuning approaches (seeds 101, 102, 2201) its errors were up to 1.6 (depth) and 2.2 (yaw) times its random
+# sigma, RMS, against 0.8-1.1 for frames with both edges. It is weighed with its sigmas widened so.
+ONE_EDGE_DEPTH_FACTOR = 1.6
+ONE_EDGE_YAW_FACTOR = 2.2
 
 
 def chi2_quantile(p: float, dof: int) -> float:
@@ -72,6 +80,16 @@ def chi2_quantile(p: float, dof: int) -> float:
         mid = (lo + hi) / 2.0
         lo, hi = (mid, hi) if cdf(mid) < p else (lo, mid)
     return (lo + hi) / 2.0
+
+
+def random_part(sigma: Pose, camera: Pose | None) -> Pose:
+    """The part of a frame's one-sigma that changes from frame to frame: the estimator adds the camera's
+    systematic part in quadrature (appliance.pose.estimator), which every frame of a scene shares, so the
+    filter must not weigh frames by it nor average it away (``fused_sigma`` adds it back once)."""
+    if camera is None:
+        return sigma
+    return Pose(*(math.sqrt(max(getattr(sigma, e) ** 2 - getattr(camera, e) ** 2,
+                                (RANDOM_SHARE_FLOOR * getattr(sigma, e)) ** 2)) for e in ELEMENTS))
 
 
 def evidence_rows(result: DetectionResult, raw_pose: Pose | None) -> tuple[int, ...] | None:
@@ -109,7 +127,7 @@ class Fused:
 class _Track:
     filter: CarrierFilter
     last_t_s: float
-    sigmas: dict[str, deque]  # per element, the recent frames' own one-sigma (correlated-noise floor)
+    sigmas: dict[str, deque]  # per element, the recent frames' own random one-sigma (correlated-noise floor)
     nis: deque                # (Mahalanobis^2, degrees of freedom) of recent fused frames
     rejected: int = 0
     camera: Pose | None = None  # the newest fused frame's camera-systematic sigma (DetectionResult.camera_uncertainty)
@@ -150,9 +168,12 @@ class ApproachTracker:
         if rows is None or (track is None and rows != FULL):  # a track starts from a whole pose
             return Fused(result, result, frames=0 if track is None else track.filter.updates)
         assert raw_pose is not None and result.uncertainty is not None
-        z, R = measurement(raw_pose, result.uncertainty, rows)
+        noise = random_part(result.uncertainty, result.camera_uncertainty)
+        if rows == NO_OFFSET:
+            noise = Pose(noise.depth_mm * ONE_EDGE_DEPTH_FACTOR, noise.offset_mm, noise.yaw_deg * ONE_EDGE_YAW_FACTOR)
+        z, R = measurement(raw_pose, noise, rows)
         if track is None:
-            return self._answer(request, result, self._start(z, R, t_s, result), "started")
+            return self._answer(request, result, self._start(z, R, t_s, result, noise), "started")
         before = track.filter.copy()
         track.filter.predict(t_s)
         _, _, d2 = track.filter.innovation(z, R, rows)
@@ -170,21 +191,21 @@ class ApproachTracker:
             if track.rejected < self.settings.reset_after_rejected or rows != FULL:
                 return self._refuse(request, result, track, d2, len(rows))
             self._log_reset(request, d2, track.rejected)
-            return self._answer(request, result, self._start(z, R, t_s, result), "reset")
+            return self._answer(request, result, self._start(z, R, t_s, result, noise), "reset")
         track.filter.update(z, R, rows)
         track.rejected = 0
         track.last_t_s = t_s
         track.nis.append((d2, len(rows)))
         for i in rows:
-            track.sigmas[ELEMENTS[i]].append(getattr(result.uncertainty, ELEMENTS[i]))
+            track.sigmas[ELEMENTS[i]].append(getattr(noise, ELEMENTS[i]))
         track.camera = result.camera_uncertainty
         return self._answer(request, result, track, "fused")
 
     # ------------------------------------------------------------------ parts
-    def _start(self, z: np.ndarray, R: np.ndarray, t_s: float, result: DetectionResult) -> _Track:
+    def _start(self, z: np.ndarray, R: np.ndarray, t_s: float, result: DetectionResult, noise: Pose) -> _Track:
         n = self.settings.max_effective_frames
         self._track = _Track(CarrierFilter(z, R, t_s, self.motion), t_s,
-                             {e: deque([getattr(result.uncertainty, e)], maxlen=n) for e in ELEMENTS},
+                             {e: deque([getattr(noise, e)], maxlen=n) for e in ELEMENTS},
                              deque(maxlen=CONSISTENCY_WINDOW), camera=result.camera_uncertainty)
         return self._track
 

@@ -269,3 +269,33 @@ def test_a_vehicle_braking_hard_keeps_its_track(catalogue):
         x -= v / FPS + a / (2 * FPS * FPS)
         v = max(0.0, v + a / FPS)
     assert v == 0.0 and tracker.resets == 0 and "rejected" not in events
+
+
+def test_frames_are_weighed_by_their_random_part_not_by_the_cameras_shared_error(catalogue):
+    """Near, a frame's depth sigma is mostly the camera's systematic part (the same in every frame, added
+    back after fusion), the frame-to-frame part a tenth of it. Weighed by the whole sigma, the filter
+    trusts its motion model over the frames and lags a vehicle that brakes; weighed by the random part
+    it follows the frames to within their noise."""
+    rng = np.random.default_rng(12)
+    code = catalogue.by_name("euro_pallet").code
+    random_sd, camera_sd = Pose(0.3, 1.0, 0.05), Pose(2.5, 0.25, 0.01)
+    total = Pose(*(math.hypot(getattr(random_sd, e), getattr(camera_sd, e)) for e in ("depth_mm", "offset_mm",
+                                                                                       "yaw_deg")))
+    tracker = _tracker(catalogue)
+    x, v = 1500.0, 500.0
+    errors = []
+    for k in range(40):
+        truth = Pose(x, 10.0, 0.5)
+        raw = Pose(x + rng.normal(0, random_sd.depth_mm), 10.0 + rng.normal(0, random_sd.offset_mm),
+                   0.5 + rng.normal(0, random_sd.yaw_deg))
+        result = DetectionResult(ResultCode.OK, raw, uncertainty=total, camera_uncertainty=camera_sd)
+        fused = tracker.update(DetectionRequest(code, truth, 12, True), k / FPS, result, raw)
+        if k >= 10:
+            errors.append(abs(fused.pose.depth_mm - x))
+            assert fused.sigma.depth_mm >= camera_sd.depth_mm  # the shared part is reported, not averaged away
+        a = -400.0 if 20 <= k < 30 else 0.0  # braking within the motion model's few sigmas
+        x -= v / FPS + a / (2 * FPS * FPS)
+        v += a / FPS
+    assert tracker.resets == 0
+    # weighed by the whole sigma: mean 1.7 mm, max 4.8 mm behind (measured with the earlier tracker)
+    assert np.mean(errors) < random_sd.depth_mm and max(errors) < 4 * random_sd.depth_mm, errors
