@@ -40,6 +40,9 @@ FRAME_TIMEOUT_S = 5.0
 PLAYBACK_TRIES = 2
 VEHICLE_FPS = 30  # the D455 stream on the vehicle: the wait for each extra frame of a single request
 FAR_MM = 2500.0
+# The averaging ceiling: the mean error of this many consecutive valid single frames, each against its own
+# truth (a perfect motion model), shows how far any fusion could bring the error down at all.
+CEILING_FRAMES = 5
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -261,6 +264,19 @@ def _first_valid(rows: list[FrameRow], single: bool = False) -> str:
     return "none"
 
 
+def _averaged_errors(approaches: list[Approach], k: int) -> list[Pose]:
+    """At <= NEAR_MM, the mean single-frame error of each run of ``k`` consecutive valid frames: what averaging
+    those frames with a perfect motion model would give (frame-to-frame correlated errors do not average out)."""
+    out = []
+    for a in approaches:
+        near = [r for r in a.rows if r.depth_mm <= NEAR_MM]
+        for i in range(k - 1, len(near)):
+            run = [r.single_error for r in near[i - k + 1:i + 1]]
+            if all(e is not None for e in run):
+                out.append(Pose(*np.mean([(e.depth_mm, e.offset_mm, e.yaw_deg) for e in run], axis=0)))
+    return out
+
+
 def _print_approach(a: Approach) -> None:
     rows = a.rows
     bands = "  ".join(f"{_share(_band_rows(rows, lo, hi), lambda r: r.fused.valid)}"
@@ -303,6 +319,9 @@ def _summary(approaches: list[Approach]) -> None:
     both = [r for r in near if r.error is not None and r.single_error is not None]
     print(f"  both valid: reported       {_mean_abs([r.error for r in both])}   ({len(both)} frames)")
     print(f"  both valid: single frame   {_mean_abs([r.single_error for r in both])}")
+    ceiling = _averaged_errors(approaches, CEILING_FRAMES)
+    print(f"  ceiling: mean of {CEILING_FRAMES} valid single frames in a row, each against its truth "
+          f"{_mean_abs(ceiling)}   ({len(ceiling)} frames)")
     print(f"false-valid: reported {sum(r.false_valid for r in rows)}, single frame "
           f"{sum(r.single_false_valid for r in rows)} (of {sum(r.fused.valid for r in rows)} / "
           f"{sum(r.single.valid for r in rows)} valid results)")
@@ -358,6 +377,14 @@ def run(args: argparse.Namespace) -> int:
             if close is not None:
                 await close()
 
+    from appliance.service import UNCALIBRATED_SHARE_OF_TOLERANCE
+
+    camera_sigmas = config.validity.uncertainty_sigmas * config.pose.depth_scale_sigma
+    if camera_sigmas >= UNCALIBRATED_SHARE_OF_TOLERANCE:  # as the service warns at start
+        print(f"note: pose.depth_scale_sigma {config.pose.depth_scale_sigma:g} is an uncalibrated camera's: "
+              f"{camera_sigmas * 100:.1f} % of every distance, so no result can be VALID; for recordings of a "
+              f"calibrated camera pass --config with the calibration's value (synth's are within "
+              f"--depth-bias-pct)")
     print(f"{'approach':38} {'n':>3}  first valid m (reported/single)   valid % reported/single per band: "
           + " ".join(f"<{hi / 1000:.1f}" if math.isfinite(hi) else f">{lo / 1000:.1f}" for lo, hi in BANDS_MM)
           + " m   false-valid   resets")

@@ -35,8 +35,10 @@ def test_eval_approach_prints_the_figures_of_one_recording(tiny_recording):
     assert done.returncode == 0, done.stderr
     out = done.stdout
     assert "tiny_euro_pallet" in out and "1 approaches, 6 frames" in out
-    for line in ("from 2.5 m in:", "from 1.5 m in:", "false-valid: reported", "track:", "fusion cost per frame (CPU"):
+    for line in ("from 2.5 m in:", "from 1.5 m in:", "false-valid: reported", "track:", "fusion cost per frame (CPU",
+                 "ceiling: mean of 5 valid single frames"):
         assert line in out, out
+    assert "no result can be VALID" in out  # the built-in defaults are an uncalibrated camera's: it says so
     off = _eval(str(tiny_recording), "--no-tracking")
     assert off.returncode == 0 and "1 approaches, 6 frames" in off.stdout and "fusion cost" not in off.stdout
 
@@ -51,3 +53,20 @@ def test_eval_approach_names_a_recording_without_ground_truth(tmp_path, tiny_rec
     assert missing.returncode == 2 and "none.db3: recording not found" in missing.stderr
     wrong = _eval(str(tmp_path / "x.bag"))
     assert wrong.returncode == 2 and ".db3" in wrong.stderr
+
+
+def test_the_averaging_ceiling_keeps_a_shared_error_and_averages_a_changing_one():
+    from appliance.commands.eval_approach import Approach, FrameRow, _averaged_errors
+    from appliance.domain import DetectionResult, Pose, ResultCode
+
+    blank = DetectionResult(ResultCode.OK)
+
+    def approach(errors):
+        return Approach("a", [FrameRow(1000.0, blank, blank, None, e, False, False, "", 0.0) for e in errors])
+
+    shared = _averaged_errors([approach([Pose(0.4, 1.0, 0.05)] * 7)], 5)
+    assert len(shared) == 3 and all(abs(e.offset_mm - 1.0) < 1e-9 for e in shared)  # a bias stays
+    changing = _averaged_errors([approach([Pose(0.4 * (-1) ** k, 0.0, 0.0) for k in range(7)])], 5)
+    assert len(changing) == 3 and all(abs(e.depth_mm) < 0.1 for e in changing)  # noise averages out
+    gap = _averaged_errors([approach([Pose(0.1, 0.0, 0.0)] * 4 + [None] + [Pose(0.1, 0.0, 0.0)] * 4)], 5)
+    assert gap == []  # only runs of valid frames
