@@ -13,9 +13,20 @@ from typing import Any
 
 import numpy as np
 
-from appliance.domain import DetectionRequest, RGBDFrame
+from appliance.domain import DetectionRequest, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
+from appliance.pose.checks import plane_multiplier, yaw_multiplier
 from appliance.tracking.tracker import ApproachTracker, Fused
+
+
+def tail_factors(evidence: Any, sigmas: float) -> Pose | None:
+    """How much wider than ``sigmas`` one-sigmas the frame's own depth and yaw checks take the random part
+    of its sigma (Student-t tails of a plane resting on few noise clusters); None without a plane fit."""
+    plane = getattr(evidence, "plane", None)
+    fit = getattr(plane, "fit", None)
+    if fit is None:
+        return None
+    return Pose(plane_multiplier(fit, sigmas) / sigmas, 1.0, yaw_multiplier(fit, sigmas) / sigmas)
 
 
 class ContinuousPath:
@@ -31,7 +42,9 @@ class ContinuousPath:
         start_cpu = time.thread_time_ns()
         trace = self.pipeline.process_traced(frame, request, vehicle_from_camera, hint)
         t0, c0 = time.perf_counter(), time.thread_time_ns()
-        fused = self.tracker.update(request, frame.timestamp_s, trace.result, trace.raw_pose)
+        validity = getattr(self.pipeline, "validity", None)
+        tails = tail_factors(trace.estimate, validity.uncertainty_sigmas) if validity is not None else None
+        fused = self.tracker.update(request, frame.timestamp_s, trace.result, trace.raw_pose, tails)
         end_cpu = time.thread_time_ns()
         self.last_cpu_ms = (end_cpu - c0) / 1e6  # without the waits of a loaded machine
         # CPU times say what the work costs whatever the machine's load (bench --continuous prints them);

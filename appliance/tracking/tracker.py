@@ -156,8 +156,12 @@ class ApproachTracker:
         self._key, self._track = None, None
 
     def update(self, request: DetectionRequest, t_s: float, result: DetectionResult,
-               raw_pose: Pose | None) -> Fused:
-        """The result to answer for this frame of ``request`` (``t_s``: the frame's capture time)."""
+               raw_pose: Pose | None, tails: Pose | None = None) -> Fused:
+        """The result to answer for this frame of ``request`` (``t_s``: the frame's capture time).
+
+        ``tails``: per element, how much wider than its one-sigma the frame's own validity check takes its
+        random part (the Student-t widening of ``appliance.pose.checks``, >= 1): the frame is weighed with its
+        random sigma widened so, and fused frames are judged as strictly as the frame alone."""
         key = (request.request_id, request.carrier_type)
         if key != self._key:
             self._key, self._track = key, None
@@ -169,6 +173,8 @@ class ApproachTracker:
             return Fused(result, result, frames=0 if track is None else track.filter.updates)
         assert raw_pose is not None and result.uncertainty is not None
         noise = random_part(result.uncertainty, result.camera_uncertainty)
+        if tails is not None:
+            noise = Pose(*(getattr(noise, e) * max(1.0, getattr(tails, e)) for e in ELEMENTS))
         if rows == NO_OFFSET:
             noise = Pose(noise.depth_mm * ONE_EDGE_DEPTH_FACTOR, noise.offset_mm, noise.yaw_deg * ONE_EDGE_YAW_FACTOR)
         z, R = measurement(raw_pose, noise, rows)

@@ -299,3 +299,30 @@ def test_frames_are_weighed_by_their_random_part_not_by_the_cameras_shared_error
     assert tracker.resets == 0
     # weighed by the whole sigma: mean 1.7 mm, max 4.8 mm behind (measured with the earlier tracker)
     assert np.mean(errors) < random_sd.depth_mm and max(errors) < 4 * random_sd.depth_mm, errors
+
+
+def test_a_frames_student_t_tails_widen_its_weight_as_its_own_check_does(catalogue):
+    """The single-frame yaw check asks for more than 3 sigmas where the plane rests on few noise clusters;
+    the tracker weighs such a frame with its random sigma widened by the same factor."""
+    from types import SimpleNamespace
+
+    from appliance.pose.checks import yaw_multiplier
+    from appliance.tracking.path import tail_factors
+
+    fit = SimpleNamespace(n_clusters=12, slope_dof=4)
+    tails = tail_factors(SimpleNamespace(plane=SimpleNamespace(fit=fit)), 3.0)
+    assert tails.yaw_deg == pytest.approx(yaw_multiplier(fit, 3.0) / 3.0) and tails.yaw_deg > 1.2
+    assert tails.depth_mm >= 1.0 and tails.offset_mm == 1.0
+    assert tail_factors(SimpleNamespace(plane=None), 3.0) is None
+
+    code = catalogue.by_name("euro_pallet").code
+    truth = Pose(2200.0, 0.0, 2.0)
+    request = DetectionRequest(code, truth, 13, True)
+    sigmas = []
+    for widen in (None, Pose(1.0, 1.0, 1.5)):
+        rng = np.random.default_rng(14)
+        tracker = _tracker(catalogue, max_effective_frames=1000)
+        for k in range(20):
+            last = tracker.update(request, k / FPS, *_frame(rng, truth, Pose(2.0, 3.0, 0.6)), widen)
+        sigmas.append(last.sigma.yaw_deg)
+    assert sigmas[1] / sigmas[0] == pytest.approx(1.5, rel=0.1)
