@@ -101,15 +101,6 @@ class _Raster:
         z[~(z > NEAR_MM)] = np.inf
         return z
 
-    def coord(self, e: np.ndarray, k: float, z: np.ndarray, v0: int = 0, v1: int | None = None, u0: int = 0,
-              u1: int | None = None) -> np.ndarray:
-        """e.X - k at the hits (X = z * ray)."""
-        xs, ys = self.xs[u0:u1], self.ys[v0:v1]
-        d = (np.float32(e[1]) * ys + np.float32(e[2]))[:, None] + np.float32(e[0]) * xs[None, :]
-        d *= z
-        d -= np.float32(k)
-        return d
-
     def face(self, bb: tuple[int, int, int, int], n: list[float], c: float, e1: list[float], k1: float,
              e2: list[float], k2: float, s_lo: float, s_hi: float, t_lo: float, t_hi: float, fid: int, swap: bool,
              mesh: tuple[float, float] | None, cover: np.ndarray | None) -> None:
