@@ -7,10 +7,13 @@ import asyncio
 import time
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from appliance.domain import RGBDFrame
 from appliance.errors import OperationError, OperationTimeout
+
+if TYPE_CHECKING:
+    from appliance.recording import RequestLog
 
 # A blocking grab waits at most this long per call, so that a cancelled wait (shutdown) leaves no
 # thread behind for longer than this: asyncio cannot stop a thread, only stop waiting for it.
@@ -38,6 +41,9 @@ class CameraSource(abc.ABC):
     #: True for a source that plays files: ``validate-config`` opens it (in a child process) and reads
     #: a frame, so that a file the service cannot play is refused before the service starts.
     validate_by_opening: ClassVar[bool] = False
+    #: Where a source that records writes the requests beside its recording (the service logs each
+    #: request there once); None for a source that does not record.
+    request_log: RequestLog | None = None
 
     def __init__(self, options: Any) -> None:
         self.options = options

@@ -44,6 +44,11 @@ class LandmarkDetector(abc.ABC):
     async def close(self) -> None:
         """Release the model; safe to call twice."""
 
+    def model_sha256(self) -> str | None:
+        """The sha256 of the model file loaded now (the web page shows it); None for a detector without a
+        model file, or before ``load``."""
+        return None
+
     @abc.abstractmethod
     def detect(self, frame: RGBDFrame, carrier: CarrierType, expected: Pose,
                vehicle_from_camera: RigidTransform) -> Landmarks:

@@ -16,10 +16,12 @@ estimator failure INTERNAL_ERROR with the reason in ``detail``. Per-stage wall t
 
 from __future__ import annotations
 
+import abc
 import logging
 import math
 import time
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -49,7 +51,59 @@ class Trace:
     detected: Landmarks | None = None  # the detector's landmarks, as validity judged them
 
 
-class Pipeline:
+class PerceptionPipeline(abc.ABC):
+    """What the service serves requests with: ``Pipeline`` below, or a test's stand-in.
+
+    ``process_traced`` is the one method to fill in; the others are optional capabilities with
+    defaults that say "not there" (no model to load, no hints, no model hash)."""
+
+    #: True when ``process_traced`` gives, in ``Trace.raw_pose``, the pose computed for every result,
+    #: valid or not: the tracker of continuous requests and the standing fusion weigh those poses,
+    #: and stay off for a pipeline without them.
+    traces_raw_pose: ClassVar[bool] = False
+
+    async def open(self) -> None:
+        """Load the model (``timeouts.model_load_timeout_ms`` bounds it). Default: nothing to load."""
+
+    async def close(self) -> None:
+        """Release the model; safe to call twice. Default: nothing to release."""
+
+    @property
+    def uses_hint(self) -> bool:
+        """True when ``process`` looks first where ``locate`` (or the last valid result) put the corners."""
+        return False
+
+    def model_sha256(self) -> str | None:
+        """The sha256 of the landmark model serving now (a reload changes it); None when there is none."""
+        return None
+
+    def locate(self, frame: RGBDFrame, request: DetectionRequest,
+               vehicle_from_camera: RigidTransform | None = None) -> np.ndarray | None:
+        """Where the corners are in ``frame``, (4, 2) pixels, as a hint for ``process``; None when not sure.
+        Default: never sure (a pipeline without ``uses_hint``)."""
+        return None
+
+    @abc.abstractmethod
+    def process_traced(self, frame: RGBDFrame, request: DetectionRequest,
+                       vehicle_from_camera: RigidTransform | None = None, hint: np.ndarray | None = None) -> Trace:
+        """The result for one request on one frame, with what was seen on the way (blocking; never raises
+        for bad input)."""
+
+    def process(self, frame: RGBDFrame, request: DetectionRequest,
+                vehicle_from_camera: RigidTransform | None = None, hint: np.ndarray | None = None) -> DetectionResult:
+        """The result for one request on one frame (blocking; never raises for bad input).
+
+        ``hint``: (4, 2) pixels of the corners in a recent frame for the same request (see
+        ``locate``); a pipeline with ``uses_hint`` looks there first. The result still comes
+        from this frame alone."""
+        return self.process_traced(frame, request, vehicle_from_camera, hint).result
+
+
+class Pipeline(PerceptionPipeline):
+    """The product's perception path: the detector plugin, then pose, then validity."""
+
+    traces_raw_pose: ClassVar[bool] = True
+
     def __init__(self, catalogue: Catalogue, detector: LandmarkDetector, pose: PoseSettings | None = None,
                  validity: ValiditySettings | None = None, envelope: EnvelopeLike | None = None,
                  method: str = "ours") -> None:
@@ -65,14 +119,18 @@ class Pipeline:
         self.estimator.prepare(catalogue)
         self.paper = PaperPositioner(self.pose_settings)
 
-    def process(self, frame: RGBDFrame, request: DetectionRequest,
-                vehicle_from_camera: RigidTransform | None = None, hint: np.ndarray | None = None) -> DetectionResult:
-        """The result for one request on one frame (blocking; never raises for bad input).
+    async def open(self) -> None:
+        await self.detector.open()  # the detector holds the model
 
-        ``hint``: (4, 2) pixels of the corners in a recent frame for the same request (see
-        ``locate``); a detector with ``uses_hint`` looks there first. The result still comes
-        from this frame alone."""
-        return self.process_traced(frame, request, vehicle_from_camera, hint).result
+    async def close(self) -> None:
+        await self.detector.close()
+
+    @property
+    def uses_hint(self) -> bool:
+        return bool(self.detector.uses_hint)
+
+    def model_sha256(self) -> str | None:
+        return self.detector.model_sha256()
 
     def locate(self, frame: RGBDFrame, request: DetectionRequest,
                vehicle_from_camera: RigidTransform | None = None) -> np.ndarray | None:
@@ -82,11 +140,8 @@ class Pipeline:
         T = vehicle_from_camera or frame.vehicle_from_camera
         if carrier is None or T is None or not request.expected.is_finite():
             return None
-        locate = getattr(self.detector, "locate", None)
-        if locate is None:
-            return None
         try:
-            points = locate(frame, carrier, request.expected, T)
+            points = self.detector.locate(frame, carrier, request.expected, T)
         except Exception:  # only a hint: the request itself will report a detector failure
             log.debug("locate: detector failed", exc_info=True)
             return None
@@ -114,7 +169,7 @@ class Pipeline:
 
         t = time.perf_counter()
         try:
-            if hint is not None and getattr(self.detector, "uses_hint", False):
+            if hint is not None and self.detector.uses_hint:
                 landmarks = self.detector.detect(frame, carrier, request.expected, T, hint=hint)
             else:
                 landmarks = self.detector.detect(frame, carrier, request.expected, T)

@@ -123,6 +123,11 @@ class OnnxLandmarkDetector(LandmarkDetector):
     async def close(self) -> None:
         self.unload()
 
+    def model_sha256(self) -> str | None:
+        if self.info is None:  # not loaded yet
+            return None
+        return self.info.sha256 or None
+
     def _run(self, inp: pp.NetInput) -> tuple[np.ndarray, np.ndarray]:
         feed = {"colour": inp.colour[None], "depth": inp.depth[None], "geometry": inp.geometry[None]}
         try:

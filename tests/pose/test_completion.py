@@ -7,6 +7,7 @@ import pytest
 from generated_frames import generated
 from scene import CALIBRATED, Placed, Scene, landmarks_of, render
 
+from appliance.detector import LandmarkDetector
 from appliance.domain import DetectionRequest, Landmarks, Pose, ResultCode
 from appliance.geometry import pose_from_model_to_camera
 from appliance.pipeline import Pipeline
@@ -65,13 +66,13 @@ def test_of_three_unsure_corners_the_two_least_confident_are_placed(catalogue, o
 def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalogue, occluded):
     s, lm, true_px, _ = occluded
 
-    class Fixed:
+    class Fixed(LandmarkDetector):
         def detect(self, frame, carrier, expected, vehicle_from_camera):
             return lm
 
     req = DetectionRequest(catalogue.get("euro_pallet").code, s.request.expected)
     floor = ValiditySettings(min_landmark_confidence=0.2)  # a site's confidence floor, to see what is judged
-    tr = Pipeline(catalogue, Fixed(), CALIBRATED, validity=floor).process_traced(s.frame, req, s.vehicle_from_camera)
+    tr = Pipeline(catalogue, Fixed(None), CALIBRATED, validity=floor).process_traced(s.frame, req, s.vehicle_from_camera)
     assert tr.detected is lm
     # refused for the unsure corner: validity judges what the detector said, not the placed corners
     assert tr.result.code is ResultCode.LOW_CONFIDENCE and "landmark_confidence" in tr.result.failed_checks
@@ -80,7 +81,7 @@ def test_the_pipeline_reports_placed_corners_and_judges_the_detected_ones(catalo
     assert {"pose", "validity", "placement"} <= tr.result.stage_ms.keys()  # placement is timed on its own
     err = np.linalg.norm(reported.points - true_px, axis=1)
     assert err[[0, 3]].max() < 2.0  # from 12 px off to where the corners are
-    off = Pipeline(catalogue, Fixed(), pose=CALIBRATED.model_copy(
+    off = Pipeline(catalogue, Fixed(None), pose=CALIBRATED.model_copy(
         update={"place_unsure_below": 0.0}), validity=floor).process(s.frame, req, s.vehicle_from_camera)
     assert off.landmarks is lm and off.code is tr.result.code
 

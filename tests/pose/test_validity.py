@@ -88,10 +88,11 @@ def test_zero_confidence_landmarks_are_no_carrier(catalogue, euro_frame):
     assert r.code is ResultCode.NO_CARRIER
 
 
-class _FixedLandmarks:
+class _FixedLandmarks(LandmarkDetector):
     """A detector that returns the given corners and confidences."""
 
     def __init__(self, landmarks: Landmarks) -> None:
+        super().__init__(None)
         self.landmarks = landmarks
 
     def detect(self, frame, carrier, expected, vehicle_from_camera):
