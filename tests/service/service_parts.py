@@ -1,9 +1,9 @@
 """Service test parts (imported by the tests of this folder): real Modbus over loopback, a real camera source, and a stand-in pipeline.
 
-The stand-in pipeline is the test double the task allows while the real
-pipeline/model do not exist: it answers OK with the expected pose offset by a
-fixed amount (so a test can tell it ran), can be told to fail, and records
-which frames it saw.
+The stand-in pipeline subclasses the real contract (appliance.pipeline.PerceptionPipeline)
+and keeps its defaults (no hints, no model hash, no raw poses, so the tracker stays off): it
+answers OK with the expected pose offset by a fixed amount (so a test can tell it ran), can be
+told to fail, and records which frames it saw.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from appliance.camera import CameraSource
 from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
 from appliance.errors import OperationError
 from appliance.geometry import CameraIntrinsics
+from appliance.pipeline import PerceptionPipeline, Trace
 from appliance.plc.link import ControlBits, RequestBlock, ResponseBlock, StatusBits
 from appliance.service import Service
 from plugins.plc.modbus import ModbusLink
@@ -31,7 +32,7 @@ from plugins.plc.modbus_plc import ModbusPlcServer
 STAND_IN_DELTA = Pose(3.0, -2.0, 0.5)
 
 
-class StandInPipeline:
+class StandInPipeline(PerceptionPipeline):
     def __init__(self) -> None:
         self.fail = False
         self.frames: list[int] = []
@@ -44,7 +45,8 @@ class StandInPipeline:
     async def close(self) -> None:
         self.closed = True
 
-    def process(self, frame: RGBDFrame, request: DetectionRequest, vehicle_from_camera) -> DetectionResult:
+    def process_traced(self, frame: RGBDFrame, request: DetectionRequest, vehicle_from_camera=None,
+                       hint=None) -> Trace:
         if self.fail:
             raise RuntimeError("stand-in pipeline told to fail")
         time.sleep(self.delay_s)
@@ -52,7 +54,7 @@ class StandInPipeline:
         e = request.expected
         pose = Pose(e.depth_mm + STAND_IN_DELTA.depth_mm, e.offset_mm + STAND_IN_DELTA.offset_mm,
                     e.yaw_deg + STAND_IN_DELTA.yaw_deg)
-        return DetectionResult(ResultCode.OK, pose, 0.9, stage_ms={"landmarks": 1.0, "pose": 1.0})
+        return Trace(DetectionResult(ResultCode.OK, pose, 0.9, stage_ms={"landmarks": 1.0, "pose": 1.0}))
 
 
 class _PatternOptions(BaseModel):

@@ -21,13 +21,13 @@ async def test_continuous_updates_are_fused_by_the_tracker_and_stay_true(trackin
 
     def observe(request, result, frame, arrived):
         if frame is not None and request.continuous:
-            path = holder["service"]._continuous
+            path = holder["service"].requests.continuous
             # the camera keeps the truth of recent frames only: look it up now
             seen.append((result, camera.ground_truth_for(frame.frame_number), None if path is None else path.last))
 
     async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) as (service, plc, _):
         holder["service"] = service
-        assert (service._continuous is not None) is tracking
+        assert (service.requests.continuous is not None) is tracking
         gt = camera.ground_truth_for(service.hub.latest.frame_number)
         code = load_catalogue().by_name(gt.request.carrier_type).code
         await plc.request(code, gt.request.expected, continuous=True)
@@ -75,7 +75,7 @@ async def test_a_single_request_with_frames_per_request_looks_at_the_next_frames
             answered.append((result, frame.frame_number, camera.ground_truth_for(frame.frame_number)))
 
     async with running_service(camera=camera, pipeline=pipeline, config=config, observer=observe) as (service, plc, _):
-        assert service._standing is not None and service._standing.frames == 3
+        assert service.requests.standing is not None and service.requests.standing.frames == 3
         gt = camera.ground_truth_for(service.hub.latest.frame_number)
         code = load_catalogue().by_name(gt.request.carrier_type).code
         block = await plc.single_shot(code, gt.request.expected)

@@ -97,18 +97,26 @@ async def test_status_healthz_metrics_and_images_of_a_running_service(tmp_path, 
         assert b" 400 " in (await _raw(port, b"\x00\x01garbage\r\n\r\n")).split(b"\r\n")[0] + b" "
 
 
-async def test_the_model_hash_is_the_one_serving_now_after_a_reload(tmp_path):
-    from types import SimpleNamespace
+class _HashedPipeline(StandInPipeline):
+    """A stand-in serving a model file with this sha256."""
 
-    pipeline = StandInPipeline()
-    pipeline.detector = SimpleNamespace(info=SimpleNamespace(sha256="ab" * 32))
+    def __init__(self, sha256: str) -> None:
+        super().__init__()
+        self.sha256 = sha256
+
+    def model_sha256(self) -> str | None:
+        return self.sha256
+
+
+async def test_the_model_hash_is_the_one_serving_now_after_a_reload(tmp_path):
+    pipeline = _HashedPipeline("ab" * 32)
     async with web_service(tmp_path, pipeline=pipeline) as (service, plc, client, url):
         async with client.get(f"{url}/status") as r:
             assert (await r.json())["model"]["sha256"] == "ab" * 32
-        service._use_pipeline(SimpleNamespace(detector=SimpleNamespace(info=SimpleNamespace(sha256="cd" * 32))))
+        service.requests.use_pipeline(_HashedPipeline("cd" * 32))
         async with client.get(f"{url}/status") as r:
             assert (await r.json())["model"]["sha256"] == "cd" * 32  # as a SIGHUP reload swaps it
-        service._use_pipeline(pipeline)
+        service.requests.use_pipeline(pipeline)
 
 
 async def test_healthz_is_503_with_the_reason_while_the_camera_is_down(tmp_path):
