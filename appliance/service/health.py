@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 from appliance.catalogue import Catalogue
 from appliance.config import AppConfig
-from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode
+from appliance.domain import DetectionRequest, DetectionResult, Pose, ResultCode, RGBDFrame
 from appliance.errors import InitialisationError
 from appliance.frame_hub import FrameHub
 from appliance.geometry import RigidTransform
@@ -146,7 +146,7 @@ class HealthWatcher:
         self.state.pipeline_down = False
         log.info("pipeline works again: READY follows the camera")
 
-    def _probe_request(self, depth_mm: float) -> tuple | None:
+    def _probe_request(self, depth_mm: float) -> tuple[RGBDFrame, DetectionRequest, RigidTransform] | None:
         """The newest frame, a request for the first catalogue type straight ahead at ``depth_mm``, and the
         frame's mounting; None without a frame (or a catalogue)."""
         frame = self.hub.latest

@@ -11,18 +11,22 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from appliance.config import AppConfig
 from appliance.errors import InitialisationError
 from appliance.service.compose import Parts, build_pipeline
 from appliance.service.pipeline_worker import PipelineWorker
 
+if TYPE_CHECKING:
+    from appliance.pipeline import PerceptionPipeline
+
 log = logging.getLogger(__name__)
 
 
 class LandmarkModel:
     def __init__(self, config: AppConfig, parts: Parts, worker: PipelineWorker,
-                 use_pipeline: Callable[..., None]) -> None:
+                 use_pipeline: Callable[[PerceptionPipeline], None]) -> None:
         self.config = config
         self.catalogue = parts.catalogue
         self.reloadable = parts.pipeline_from_config

@@ -267,10 +267,6 @@ class Service:
             log.warning("the PLC link %s did not close within %d ms; stopping anyway", self.link.key,
                         self.config.timeouts.shutdown_timeout_ms)
 
-    async def reload_model(self) -> bool:
-        """Load the configured landmark model file again and swap it in between requests (see LandmarkModel)."""
-        return await self.model.reload()
-
     # ---------------------------------------------------------------- reporting
     def health(self) -> ResultCode | None:
         """None when the appliance can serve, else the code requests get at once."""

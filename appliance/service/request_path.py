@@ -21,7 +21,7 @@ import dataclasses
 import logging
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from appliance.camera import CameraSource
 from appliance.catalogue import Catalogue
@@ -35,6 +35,10 @@ from appliance.frame_hub import FrameHub
 from appliance.geometry import RigidTransform
 from appliance.service.health import HealthWatcher
 from appliance.service.pipeline_worker import PipelineWorker
+
+if TYPE_CHECKING:
+    from appliance.pipeline import PerceptionPipeline
+    from appliance.recording import RequestLog
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +54,7 @@ class RequestPath:
     def __init__(self, config: AppConfig, catalogue: Catalogue, camera: CameraSource, hub: FrameHub,
                  worker: PipelineWorker, watcher: HealthWatcher, stats: ServiceStats,
                  images: AnnotatedImageRing | None, vehicle_from_camera: RigidTransform, *,
-                 request_log: Any | None = None, observer: ResultObserver | None = None) -> None:
+                 request_log: RequestLog | None = None, observer: ResultObserver | None = None) -> None:
         self.config = config
         self.catalogue = catalogue
         self.camera = camera
@@ -69,7 +73,7 @@ class RequestPath:
         self._last_recorded_id: int | None = None
         self._last_logged_id: int | None = None
 
-    def use_pipeline(self, pipeline: Any) -> None:
+    def use_pipeline(self, pipeline: PerceptionPipeline) -> None:
         """Serve with ``pipeline`` from the next request on (a model reload)."""
         self.worker.pipeline = pipeline
         if self.continuous is not None:  # the track goes on with the new model's frames
@@ -225,7 +229,7 @@ class RequestPath:
         return result
 
 
-def _log_request(request_log: Any, request: DetectionRequest, arrived_s: float) -> None:
+def _log_request(request_log: RequestLog, request: DetectionRequest, arrived_s: float) -> None:
     try:
         request_log.log(request, arrived_s)
     except Exception as exc:  # a full disk must not stop the appliance from answering
