@@ -8,9 +8,11 @@ in continuous mode that is the newest frame after the previous result.
 The hub also decides whether the camera is up: no frame within
 ``frame_timeout_s`` (or an error) marks it down, logged once; the camera is
 then closed and reopened with exponential backoff until frames flow again,
-logged once more. READY follows ``streaming``. In the service this is the
-layer that reopens a camera: a reopen of a RealSense camera starts a new camera
-process (appliance/camera_process.py). A source that has ended (``SourceEnded``: a recording or
+logged once more. READY follows ``streaming``. This is the one layer that
+reopens a camera: the camera plugins report a loss (the RealSense plugin stops
+its pipeline and fails every grab until it is reopened) and never reconnect by
+themselves. A reopen of a RealSense camera starts a new camera process
+(appliance/camera_process.py). A source that has ended (``SourceEnded``: a recording or
 dataset played once) is not reopened: the hub stays down with that reason.
 """
 
@@ -48,6 +50,7 @@ class FrameHub:
         self.last_error = ""
         self._streaming = False
         self._fault_logged = False  # a fault was logged and no frame came since (repeats stay quiet)
+        self._fault_since = 0.0  # time.monotonic() of the logged fault
         # (after_s, future) of requests waiting for a frame; resolved in the same loop turn it arrives
         self._waiters: list[tuple[float, asyncio.Future[RGBDFrame | None]]] = []
         self._first_frame = asyncio.Event()
@@ -113,7 +116,7 @@ class FrameHub:
                     if not self._fault_logged:
                         log.error("camera %s fault: %s; reconnecting with backoff (repeats not logged)",
                                   self.camera.key, reason)
-                        self._fault_logged = True
+                        self._fault_logged, self._fault_since = True, time.monotonic()
                     else:
                         log.debug("camera %s fault again: %s", self.camera.key, reason)
                     await self._close_camera()
@@ -133,7 +136,8 @@ class FrameHub:
         # The first frame may take as long as opening (a USB camera's auto exposure).
         await self._publish(await self.camera.frame_after(0.0, self.open_timeout_s))
         if self._fault_logged:
-            log.info("camera %s streams again", self.camera.key)
+            log.info("camera %s streams again after %.1f s (%d reopen tries failed)", self.camera.key,
+                     time.monotonic() - self._fault_since, backoff.tries - 1)
             self._fault_logged = False
         else:
             log.info("camera %s streaming", self.camera.key)

@@ -6,6 +6,10 @@ of recording a live D455 makes and plays back through the real
 ``rs.pipeline`` (pyrealsense2 2.59 writes ROS2 bags and needs the ``.db3``
 ending). Depth is written already aligned to colour: both streams carry the
 frame's intrinsics (no distortion) and an identity extrinsic between them.
+An accel stream (``imu_hz`` samples a second) holds what a D455's
+accelerometer would read: the specific force, minus the frame's gravity, in the
+camera's axes. librealsense plays it back, so the playback camera reads gravity
+through the live camera's code (plugins/cameras/_imu.py).
 
 What librealsense cannot store goes into ``<name>.gt.jsonl``: a header line,
 then one line per frame with its frame number, timestamp, camera mounting,
@@ -34,11 +38,13 @@ import numpy as np
 from appliance.dataset import CarrierInView, FrameRequest, RequestedTarget
 from appliance.domain import DetectionRequest, Pose, RGBDFrame
 from appliance.errors import DatasetError, OperationError
-from appliance.geometry import CameraIntrinsics, CameraMounting, RigidTransform
+from appliance.geometry import CameraIntrinsics, CameraMounting, RigidTransform, gravity_in_camera
 
 GT_FORMAT = "carrier-appliance/recording-gt"
 GT_VERSION = 1
 REQUESTS_FORMAT = "carrier-appliance/recording-requests"
+# The D455's slower accel rate (it also offers 250 Hz): what a recording's accel stream holds by default.
+IMU_HZ = 63
 
 
 def ground_truth_path(recording: Path | str) -> Path:
@@ -291,11 +297,19 @@ def _drop(frame: Any) -> None:
     del frame
 
 
-class _SoftwareRecorder:
-    """A software_device with one sensor streaming depth and colour, recorded by rs.recorder."""
+def _accel_reading(sample: Any) -> np.ndarray:
+    """What the accelerometer reads for a sample: the specific force (up), i.e. minus its gravity
+    (the frame's own, else the one of its mounting on level floor)."""
+    g = sample.frame.gravity_mps2
+    return -np.asarray(gravity_in_camera(sample.vehicle_from_camera) if g is None else g, dtype=float)
 
-    def __init__(self, rs: Any, path: Path, first: RGBDFrame, fps: int) -> None:
-        self.rs, self.first = rs, first
+
+class _SoftwareRecorder:
+    """A software_device with one sensor streaming depth, colour and (optionally) accel, recorded by rs.recorder."""
+
+    def __init__(self, rs: Any, path: Path, first: RGBDFrame, fps: int, imu_hz: int | None) -> None:
+        self.rs, self.first, self.imu_hz = rs, first, imu_hz
+        self.accel_samples = 0
         intr = first.intrinsics
         self.device = rs.software_device()
         # One sensor with both streams: the player starts them together. With two sensors the
@@ -310,8 +324,14 @@ class _SoftwareRecorder:
         identity.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
         identity.translation = [0.0, 0.0, 0.0]
         self.depth_profile.register_extrinsics_to(self.color_profile, identity)
+        profiles = [self.depth_profile, self.color_profile]
+        # The accel stream sits on the same sensor too, for the same reason (the player starts it with
+        # the others). Its extrinsics are not stored by the writer; playback uses depth -> colour.
+        self.accel_profile = None if imu_hz is None else self._accel_stream(imu_hz)
+        if self.accel_profile is not None:
+            profiles.append(self.accel_profile)
         self.recorder = rs.recorder(str(path), self.device)
-        self.depth_sensor.open([self.depth_profile, self.color_profile])
+        self.depth_sensor.open(profiles)
         # The recorder taps frames on their way to the callback; a no-op callback keeps no
         # frame alive past the device (a queued frame outliving it aborts the process).
         self.depth_sensor.start(_drop)
@@ -322,6 +342,32 @@ class _SoftwareRecorder:
         vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = intr.width, intr.height, fps, bpp, fmt
         vs.intrinsics = _rs_intrinsics(self.rs, intr)
         return sensor.add_video_stream(vs).as_video_stream_profile()
+
+    def _accel_stream(self, hz: int) -> Any:
+        rs = self.rs
+        ms = rs.motion_stream()
+        ms.type, ms.index, ms.uid, ms.fps, ms.fmt = rs.stream.accel, 0, 2, hz, rs.format.motion_xyz32f
+        calibration = rs.motion_device_intrinsic()  # an ideal accelerometer: unit scale, no bias
+        calibration.data = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]]
+        calibration.noise_variances = calibration.bias_variances = [0.0, 0.0, 0.0]
+        ms.intrinsics = calibration
+        return self.depth_sensor.add_motion_stream(ms).as_motion_stream_profile()
+
+    def push_accel_until(self, timestamp_ms: float, reading_mps2: np.ndarray) -> None:
+        """The accel samples due up to ``timestamp_ms`` (at ``imu_hz``), each reading ``reading_mps2``."""
+        if self.accel_profile is None:
+            return
+        while self.accel_samples * 1000.0 / self.imu_hz <= timestamp_ms:
+            v = self.rs.vector()
+            v.x, v.y, v.z = (float(c) for c in reading_mps2)
+            f = self.rs.software_motion_frame()
+            f.data = v
+            f.timestamp = self.accel_samples * 1000.0 / self.imu_hz
+            f.domain = self.rs.timestamp_domain.hardware_clock
+            f.frame_number = self.accel_samples
+            f.profile = self.accel_profile
+            self.depth_sensor.on_motion_frame(f)
+            self.accel_samples += 1
 
     def push(self, frame: RGBDFrame, frame_number: int, timestamp_ms: float) -> None:
         w = frame.intrinsics.width
@@ -342,26 +388,31 @@ class _SoftwareRecorder:
         self.depth_sensor.close()
         self.recorder.pause()
         # The bag is finished only when the recorder and the device it wraps are released.
-        del self.recorder, self.depth_sensor, self.color_sensor, self.depth_profile, self.color_profile, self.device
+        del self.recorder, self.depth_sensor, self.color_sensor, self.depth_profile, self.color_profile
+        del self.accel_profile, self.device
 
 
 def _same_camera(a: RGBDFrame, b: RGBDFrame) -> bool:
     return a.intrinsics == b.intrinsics and a.depth_scale_mm == b.depth_scale_mm
 
 
-def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int = 15) -> int:
+def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int = 15,
+                             imu_hz: int | None = IMU_HZ) -> int:
     """Write samples (duck-typed: .frame, .vehicle_from_camera, .carriers, .request) as a ``.db3``
     recording plus ``<name>.gt.jsonl``. Returns the number of frames written.
 
     Frame k gets frame number k (from 0) and timestamp k * 1000 / fps ms in both
-    streams. Existing files of the same name are replaced; on failure no partial
-    files are left. Blocking: run it off the event loop.
+    streams; before it, the accel samples due by then (``imu_hz`` a second; None: no
+    accel stream), each reading the frame's specific force. Existing files of the same
+    name are replaced; on failure no partial files are left. Blocking: run it off the event loop.
     """
     import pyrealsense2 as rs
 
     path = check_db3_path(path)
     if not (isinstance(fps, int) and 1 <= fps <= 300):
         raise OperationError(f"fps must be an integer 1..300, got {fps!r}")
+    if imu_hz is not None and not (isinstance(imu_hz, int) and 1 <= imu_hz <= 1000):
+        raise OperationError(f"imu_hz must be an integer 1..1000 or None, got {imu_hz!r}")
     gt_path = ground_truth_path(path)
     tmp_gt = gt_path.with_name(gt_path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -380,7 +431,7 @@ def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int 
                                           "fps": fps, "width": intr.width, "height": intr.height,
                                           "cam_K": intr.cam_K(), "depth_scale_mm": frame.depth_scale_mm}) + "\n")
                     try:
-                        writer = _SoftwareRecorder(rs, path, frame, fps)
+                        writer = _SoftwareRecorder(rs, path, frame, fps, imu_hz)
                     except RuntimeError as exc:
                         raise OperationError(f"{path}: librealsense could not start the recorder: {exc}") from exc
                 elif not _same_camera(writer.first, frame):
@@ -388,6 +439,7 @@ def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int 
                                          f"{frame.depth_scale_mm} mm, but a recording holds one camera: "
                                          f"{writer.first.intrinsics} / {writer.first.depth_scale_mm} mm")
                 try:
+                    writer.push_accel_until(ts_ms, _accel_reading(sample))
                     writer.push(frame, k, ts_ms)
                 except RuntimeError as exc:
                     raise OperationError(f"{path}: librealsense rejected frame {k}: {exc}") from exc

@@ -466,15 +466,11 @@ def test_camera_files_and_carrier_types_are_checked(tmp_path):
     assert load_config(write(tmp_path, "camera: {plugin: realsense-playback, options: {path: r.db3}}\n"))
 
 
-def test_realsense_stream_size_and_backoff_are_checked(tmp_path):
+def test_realsense_stream_size_is_checked(tmp_path):
     _real_camera("realsense")
     path = write(tmp_path, "camera:\n  plugin: realsense\n  options:\n    width_px: 1000\n    height_px: 333\n")
     assert only_problem(path) == (f"{path}:3: camera.options: 1000x333: the D455 streams depth and colour at "
                                   f"424x240, 480x270, 640x360, 640x480, 848x480, 1280x720")
-    path = write(tmp_path, "camera:\n  plugin: realsense\n  options: {reconnect_initial_ms: 9000, "
-                           "reconnect_max_ms: 1000}\n")
-    assert only_problem(path) == (f"{path}:3: camera.options: reconnect_initial_ms must not exceed "
-                                  f"reconnect_max_ms")
 
 
 def test_validate_config_output_into_a_closed_pipe_is_quiet():

@@ -3,13 +3,18 @@
 Depth is post-processed on the camera's own grid (decimation, then spatial
 and temporal in the disparity domain, then hole filling: Intel's recommended
 order) and then aligned to colour with ``rs.align``; intrinsics are the
-colour stream's own. A USB drop is survived: when no frame has come for
-``lost_after_ms`` the pipeline is stopped, ``streaming`` turns false, and
-each later ``_grab`` tries to start it again with exponential backoff. The
-loss is logged once when it starts and once when it recovers.
+colour stream's own.
 
-Reconnection is driven by ``_grab`` (blocking waits stay off the event
-loop); a service that grabs rarely should probe with ``frame_after``.
+The accelerometer (a D455's BMI055) streams in the same pipeline when the camera
+has one: each frameset carries the newest accel sample, a running mean of them
+becomes the frame's ``gravity_mps2`` (plugins/cameras/_imu.py), which
+``calibrate`` checks the floor against.
+
+A USB drop is reported, not repaired here: when no frame has come for
+``lost_after_ms`` the pipeline is stopped, ``streaming`` turns false, the loss is
+logged once and every later grab fails at once with "camera lost". Whoever opened
+the camera closes and reopens it; in the service that is the frame hub
+(appliance/frame_hub.py, with the shared backoff), the one layer that reconnects.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from appliance.camera import CameraSource
 from appliance.domain import RGBDFrame
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
+from plugins.cameras._imu import AccelMean, accel_to_color_rotation, add_accel_frames, find_accel_stream
 from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, stop_and_bury
 
 log = logging.getLogger(__name__)
@@ -96,18 +102,17 @@ class Options(_Strict):
     filters: FilterOptions = Field(default_factory=FilterOptions, description="Depth post-processing, applied "
                                                                               "before alignment.")
     lost_after_ms: int = Field(1500, ge=100, le=60000, description="No frame for this long: the camera counts as "
-                                                                   "lost and is reopened, ms.")
-    reconnect_initial_ms: int = Field(500, ge=10, le=60000, description="First wait before reopening a lost camera, "
-                                                                        "ms; doubles per failed try.")
-    reconnect_max_ms: int = Field(8000, ge=10, le=600000, description="Longest wait between reopening tries, ms.")
+                                                                   "lost (the service then reopens it), ms.")
+    imu: Literal["auto", "on", "off"] = Field(
+        "auto", description="Read the accelerometer, whose gravity `calibrate` checks the floor against: auto: "
+                            "when the camera has one (a D455 has, a D415/D435 has not); on: refuse a camera "
+                            "without one; off: never.")
 
     @model_validator(mode="after")
     def _consistent(self) -> Options:
         if (self.width_px, self.height_px) not in D455_SIZES:
             raise ValueError(f"{self.width_px}x{self.height_px}: the D455 streams depth and colour at "
                              f"{', '.join(f'{w}x{h}' for w, h in D455_SIZES)}")
-        if self.reconnect_initial_ms > self.reconnect_max_ms:
-            raise ValueError("reconnect_initial_ms must not exceed reconnect_max_ms")
         return self
 
 
@@ -161,13 +166,11 @@ class RealSenseCamera(CameraSource):
         self._profile: Any = None
         self._align: Any = None
         self._filters: list[tuple[str, Any]] = []
+        self._accel: AccelMean | None = None  # None: no accelerometer read (none there, or imu: off)
         self._open = False
         self._last_frame_s = 0.0
-        self._lost_since: float | None = None
-        self._retry_at = 0.0
-        self._backoff_s = options.reconnect_initial_ms / 1000.0
+        self._lost = False
         self.device_info: dict[str, str] = {}
-        self.reconnects = 0
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -181,10 +184,11 @@ class RealSenseCamera(CameraSource):
                 self._start()
             except RuntimeError as exc:
                 raise InitialisationError(f"camera {self.key}: {self._describe_start_error(exc)}") from exc
-            self._open = True
-        log.info("RealSense %s started: %dx%d @ %d fps, filters: %s", self.device_info.get("serial", "?"),
-                 self.options.width_px, self.options.height_px, self.options.fps,
-                 ", ".join(n for n, _ in build_filter_chain(self._rs, self.options.filters)) or "none")
+            self._open, self._lost = True, False
+        log.info("RealSense %s started: %dx%d @ %d fps, filters: %s, accelerometer: %s",
+                 self.device_info.get("serial", "?"), self.options.width_px, self.options.height_px,
+                 self.options.fps, ", ".join(n for n, _ in build_filter_chain(self._rs, self.options.filters)) or "none",
+                 "read" if self._accel is not None else f"not read (imu: {self.options.imu})")
 
     def _describe_start_error(self, exc: RuntimeError) -> str:
         o = self.options
@@ -194,47 +198,78 @@ class RealSenseCamera(CameraSource):
             return f"no RealSense device found ({wanted}, {o.width_px}x{o.height_px} @ {o.fps} fps): {text}"
         return f"cannot start the RealSense pipeline ({wanted}): {text}"
 
-    def _config(self) -> Any:
+    def _config(self, accel_fps: int | None) -> Any:
         rs, o = self._rs, self.options
         cfg = rs.config()
         if o.serial:
             cfg.enable_device(o.serial)
         cfg.enable_stream(rs.stream.depth, o.width_px, o.height_px, rs.format.z16, o.fps)
         cfg.enable_stream(rs.stream.color, o.width_px, o.height_px, rs.format.rgb8, o.fps)
+        if accel_fps is not None:
+            cfg.enable_stream(rs.stream.accel, rs.format.motion_xyz32f, accel_fps)
         return cfg
 
-    def _check_device_present(self) -> None:
+    def _find_device(self) -> Any:
         # pipeline.start() with a serial that is not there waits ~15 s before failing; asking first is instant.
-        devices = self._rs.context().query_devices()
+        devices = list(self._rs.context().query_devices())
         serials = [d.get_info(self._rs.camera_info.serial_number) for d in devices]
         if not serials:
             raise RuntimeError("No device connected")
-        if self.options.serial and self.options.serial not in serials:
+        if self.options.serial is None:
+            return devices[0]
+        if self.options.serial not in serials:
             raise RuntimeError(f"No device with serial {self.options.serial} connected "
                                f"(connected: {', '.join(serials)})")
+        return devices[serials.index(self.options.serial)]
+
+    def _accel_fps(self, device: Any) -> int | None:
+        """The slowest accel rate the device offers (D455: 63 of 63/250 Hz; the mean needs no more), or None."""
+        if self.options.imu == "off":
+            return None
+        rates = [p.fps() for sensor in device.query_sensors() for p in sensor.get_stream_profiles()
+                 if p.stream_type() == self._rs.stream.accel and p.format() == self._rs.format.motion_xyz32f]
+        return min(rates) if rates else None
 
     def _start(self) -> None:
-        if self._pipeline_factory is None:
-            self._check_device_present()
+        accel_fps = None if self._pipeline_factory else self._accel_fps(self._find_device())
         pipe = self._pipeline_factory() if self._pipeline_factory else self._rs.pipeline()
-        profile = pipe.start(self._config())
+        profile = pipe.start(self._config(accel_fps))
         # Processing blocks keep the last frames they saw; they live and die with their pipeline.
         self._filters = build_filter_chain(self._rs, self.options.filters)
         self._align = self._rs.align(self._rs.stream.color)
         # librealsense can abort in stop() when the profile start() returned is gone by then.
         self._pipe, self._profile = pipe, profile
         self._last_frame_s = time.monotonic()
+        self.device_info = self._read_device_info(profile)
+        self._accel = self._accel_reader(profile)
+
+    def _read_device_info(self, profile: Any) -> dict[str, str]:
         try:
             dev = profile.get_device()
-            self.device_info = {"name": dev.get_info(self._rs.camera_info.name),
-                                "serial": dev.get_info(self._rs.camera_info.serial_number),
-                                "firmware": dev.get_info(self._rs.camera_info.firmware_version)}
+            return {"name": dev.get_info(self._rs.camera_info.name),
+                    "serial": dev.get_info(self._rs.camera_info.serial_number),
+                    "firmware": dev.get_info(self._rs.camera_info.firmware_version)}
         except (RuntimeError, AttributeError):
-            self.device_info = {}
+            return {}
+
+    def _accel_reader(self, profile: Any) -> AccelMean | None:
+        """The running mean of the started accel stream; InitialisationError when ``imu: on`` and there is none."""
+        accel = None if self.options.imu == "off" else find_accel_stream(self._rs, profile)
+        if accel is None:
+            if self.options.imu == "on":
+                self._stop()
+                camera = self.device_info.get("name", "the camera")
+                raise InitialisationError(f"camera {self.key}: imu is 'on' but {camera} "
+                                          f"{self.device_info.get('serial', '')} streams no accelerometer "
+                                          f"(a D455 has one; set imu: auto or off for a camera without)")
+            return None
+        rs = self._rs
+        return AccelMean(accel_to_color_rotation(accel, profile.get_stream(rs.stream.depth),
+                                                 profile.get_stream(rs.stream.color)))
 
     def _stop(self) -> None:
         # Blocks first: a held frame that outlives its device crashes librealsense.
-        self._align, self._filters = None, []
+        self._align, self._filters, self._accel = None, [], None
         pipe, self._pipe = self._pipe, None
         stop_and_bury(pipe, self._profile)
         self._profile = None
@@ -261,8 +296,22 @@ class RealSenseCamera(CameraSource):
         with self._lock:
             if not self._open:
                 raise OperationError(f"camera {self.key}: not open")
-            if self._pipe is None:
-                self._reconnect(deadline)
+            if self._lost:
+                raise OperationError(f"camera {self.key}: camera lost; close and reopen it")
+            frames = self._wait_video_frames(deadline, timeout_s)
+            arrived = time.monotonic()
+            self._last_frame_s = arrived
+            try:
+                frame = frameset_to_rgbd(self._rs, frames, self._align, self._filters, timestamp_s=arrived)
+            except RuntimeError as exc:
+                raise OperationError(f"camera {self.key}: processing the frame failed: {exc}") from exc
+            frame.gravity_mps2 = None if self._accel is None else self._accel.gravity_mps2()
+        return frame
+
+    def _wait_video_frames(self, deadline: float, timeout_s: float) -> Any:
+        """The next frameset with depth and colour; accel samples on the way feed the running mean
+        (a frameset of motion frames alone is taken and waited past)."""
+        while True:
             remaining_ms = int((deadline - time.monotonic()) * 1000)
             if remaining_ms <= 0:
                 raise OperationTimeout(f"camera {self.key}: no frame within {timeout_s * 1000:.0f} ms")
@@ -271,46 +320,17 @@ class RealSenseCamera(CameraSource):
             except RuntimeError as exc:
                 self._check_lost(exc)
                 raise OperationTimeout(f"camera {self.key}: no frame within {timeout_s * 1000:.0f} ms: {exc}") from exc
-            arrived = time.monotonic()
-            self._last_frame_s = arrived
-            try:
-                frame = frameset_to_rgbd(self._rs, frames, self._align, self._filters, timestamp_s=arrived)
-            except RuntimeError as exc:
-                raise OperationError(f"camera {self.key}: processing the frame failed: {exc}") from exc
-        if self._lost_since is not None:
-            log.info("RealSense camera recovered after %.1f s (%d reconnects so far)",
-                     arrived - self._lost_since, self.reconnects)
-            self._lost_since = None
-            self._backoff_s = self.options.reconnect_initial_ms / 1000.0
-        return frame
+            if self._accel is not None:
+                add_accel_frames(self._rs, frames, self._accel)
+            if frames.is_frameset() and frames.as_frameset().get_depth_frame():
+                return frames
 
     def _check_lost(self, exc: Exception) -> None:
         now = time.monotonic()
         if now - self._last_frame_s < self.options.lost_after_ms / 1000.0:
             return  # a slow frame, not (yet) a lost camera
         self._stop()
-        if self._lost_since is None:
-            self._lost_since = now
-            log.warning("RealSense camera lost (no frame for %.1f s: %s); reconnecting",
-                        now - self._last_frame_s, exc)
-        self._retry_at = now + self._backoff_s
+        self._lost = True
+        log.warning("RealSense camera lost (no frame for %.1f s: %s)", now - self._last_frame_s, exc)
         raise OperationError(f"camera {self.key}: camera lost (no frame for "
                              f"{now - self._last_frame_s:.1f} s): {exc}") from exc
-
-    def _reconnect(self, deadline: float) -> None:
-        now = time.monotonic()
-        if self._retry_at > deadline:
-            time.sleep(max(0.0, deadline - now))
-            raise OperationError(f"camera {self.key}: camera lost, next reconnect try in "
-                                 f"{self._retry_at - now:.1f} s")
-        if self._retry_at > now:
-            time.sleep(self._retry_at - now)
-        try:
-            self._start()
-        except RuntimeError as exc:
-            self._backoff_s = min(self._backoff_s * 2, self.options.reconnect_max_ms / 1000.0)
-            self._retry_at = time.monotonic() + self._backoff_s
-            log.debug("RealSense reconnect failed (next in %.1f s): %s", self._backoff_s, exc)
-            raise OperationError(f"camera {self.key}: camera lost, reconnect failed: "
-                                 f"{self._describe_start_error(exc)}") from exc
-        self.reconnects += 1

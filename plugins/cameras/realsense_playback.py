@@ -6,6 +6,10 @@ timestamps when ``real_time`` is on. librealsense's own real-time mode paces
 by capture time, which in a recording written from a software device is the
 moment the writer pushed the frame (a whole approach in a few milliseconds),
 and it dropped the first frames of such files in our tests.
+
+A recording with an accel stream (a D455's, or one ``write_approach_recording`` wrote) gives
+each frame the gravity its accelerometer read, through the live camera's code
+(plugins/cameras/_imu.py); one without gives none.
 """
 
 from __future__ import annotations
@@ -23,10 +27,10 @@ from appliance.camera import CameraSource, SourceEnded
 from appliance.config import ConfigPath, from_configuration
 from appliance.domain import RGBDFrame
 from appliance.errors import ApplianceError, InitialisationError, OperationError, OperationTimeout
-from appliance.geometry import gravity_in_camera
 from appliance.recording import (FrameGroundTruth, RecordingGroundTruth, ground_truth_path,
                                  read_recording_ground_truth)
 from plugins.cameras._common import Pacer
+from plugins.cameras._imu import AccelMean, accel_to_color_rotation, add_accel_frames, find_accel_stream
 from plugins.cameras._librealsense import bury, frameset_to_rgbd, import_rs, is_aligned, stop_and_bury
 from plugins.cameras.realsense import FilterOptions, build_filter_chain
 
@@ -83,6 +87,7 @@ class RealSensePlaybackCamera(CameraSource):
         self._player: Any = None
         self._align: Any = None
         self._filters: list[tuple[str, Any]] = []
+        self._accel: AccelMean | None = None  # None: the recording has no accel stream
         self._pacer = Pacer()
         self._pending: RGBDFrame | None = None
         self._pending_interval_s = 0.0
@@ -127,9 +132,10 @@ class RealSensePlaybackCamera(CameraSource):
             except RuntimeError as exc:
                 raise InitialisationError(f"camera {self.key}: {path}: librealsense cannot play it: {exc}") from exc
             self._open = True
-        log.info("playing %s (%s, %s, aligned in file: %s, ground truth: %s)", path,
+        log.info("playing %s (%s, %s, aligned in file: %s, accelerometer: %s, ground truth: %s)", path,
                  "real time" if self.options.real_time else "as fast as possible",
                  "looping" if self.options.loop else "once", self.aligned_in_file,
+                 "yes" if self._accel is not None else "none",
                  "none" if self.recording_gt is None else f"{len(self.recording_gt)} frames")
 
     def _start_pipeline(self) -> None:
@@ -153,6 +159,8 @@ class RealSensePlaybackCamera(CameraSource):
             bury(pipe, profile, cfg)
             raise RuntimeError(f"the recording needs a depth and a colour stream ({exc})") from exc
         self.aligned_in_file = is_aligned(rs, depth, color)
+        accel = find_accel_stream(rs, profile)
+        self._accel = None if accel is None else AccelMean(accel_to_color_rotation(accel, depth, color))
         # Processing blocks keep the last frames they saw; they live and die with their pipeline.
         self._align = None if self.aligned_in_file else rs.align(rs.stream.color)
         self._filters = build_filter_chain(rs, self.options.filters)
@@ -252,7 +260,10 @@ class RealSensePlaybackCamera(CameraSource):
             self._restart_loop()
 
     def _convert(self, fs: Any) -> RGBDFrame:
+        if self._accel is not None:
+            add_accel_frames(self._rs, fs, self._accel)
         frame = frameset_to_rgbd(self._rs, fs, self._align, self._filters)
+        frame.gravity_mps2 = None if self._accel is None else self._accel.gravity_mps2()
         ts_ms = fs.get_timestamp()
         if self._last_ts_ms is None or ts_ms <= self._last_ts_ms:
             self._pending_interval_s = self._period_s  # first frame, or a loop started again
@@ -262,9 +273,6 @@ class RealSensePlaybackCamera(CameraSource):
         self.frames_read += 1
         self._max_frame_number = max(self._max_frame_number, frame.frame_number)
         gt = self.ground_truth_for(frame.frame_number)
-        if gt is not None:
-            if self.options.mounting_from_ground_truth:
-                frame.vehicle_from_camera = gt.vehicle_from_camera
-            # the recording's mounting stands for the accelerometer a rendered recording lacks
-            frame.gravity_mps2 = gravity_in_camera(gt.vehicle_from_camera)
+        if gt is not None and self.options.mounting_from_ground_truth:
+            frame.vehicle_from_camera = gt.vehicle_from_camera
         return frame

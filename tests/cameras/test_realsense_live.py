@@ -1,4 +1,5 @@
-"""The live D455 plugin: options, filter chain, no-camera error, USB-drop recovery.
+"""The live D455 plugin: options, filter chain, no-camera error, accelerometer, USB drop (reported by the
+plugin, repaired by the frame hub).
 
 Only the USB camera is replaced (by a pipeline that plays a recording through
 the real librealsense and can be "unplugged"); filters and alignment are the
@@ -7,6 +8,7 @@ real librealsense blocks.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 
@@ -16,6 +18,8 @@ from camera_samples import make_samples
 from pydantic import ValidationError
 
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
+from appliance.frame_hub import FrameHub
+from appliance.geometry import STANDARD_GRAVITY_MPS2, gravity_in_camera
 from appliance.recording import write_approach_recording
 from plugins.cameras.realsense import FilterOptions, Options, RealSenseCamera, build_filter_chain
 
@@ -45,12 +49,15 @@ def test_options_defaults_and_validation():
         o.fps = 30  # type: ignore[misc]
 
 
-def test_options_refuse_sizes_the_d455_cannot_stream_and_a_backoff_that_shrinks():
+def test_options_refuse_sizes_the_d455_cannot_stream_and_an_unknown_imu_mode():
     assert Options(width_px=1280, height_px=720).width_px == 1280
     with pytest.raises(ValidationError, match=r"1000x333: the D455 streams .*640x480, 848x480, 1280x720"):
         Options(width_px=1000, height_px=333)
-    with pytest.raises(ValidationError, match="reconnect_initial_ms must not exceed reconnect_max_ms"):
-        Options(reconnect_initial_ms=9000, reconnect_max_ms=1000)
+    assert Options().imu == "auto" and Options(imu="off").imu == "off"
+    with pytest.raises(ValidationError, match="imu"):
+        Options(imu="yes")
+    with pytest.raises(ValidationError, match="extra"):  # reconnecting is the frame hub's, not an option here
+        Options(reconnect_initial_ms=500)
 
 
 def _all_fields_described(model, path=""):
@@ -106,10 +113,12 @@ async def test_no_camera_is_a_clear_initialisation_error():
 class FakeUsb:
     """A 'USB camera' that plays a recording through the real rs.pipeline and can be unplugged.
 
-    Each start plays the recording from its first frame; the tests take fewer frames than it holds."""
+    Each start plays the recording from its first frame, ``fps`` frames a second (0: as fast as
+    librealsense reads them); the tests take fewer frames than it holds."""
 
-    def __init__(self, recording):
+    def __init__(self, recording, fps=0):
         self.recording = recording
+        self.fps = fps
         self.plugged = True
         self.fail_starts = 0
         self.starts = 0
@@ -123,6 +132,7 @@ class FakePipeline:
     def __init__(self, usb):
         self.usb = usb
         self.pipe = None
+        self.next_due = 0.0
 
     def start(self, config):
         self.usb.starts += 1
@@ -141,6 +151,9 @@ class FakePipeline:
         if not self.usb.plugged:
             time.sleep(timeout_ms / 1000)
             raise RuntimeError(f"Frame didn't arrive within {timeout_ms}")
+        if self.usb.fps:
+            time.sleep(max(0.0, self.next_due - time.monotonic()))
+            self.next_due = time.monotonic() + 1.0 / self.usb.fps
         return self.pipe.wait_for_frames(timeout_ms)
 
     def stop(self):
@@ -150,13 +163,22 @@ class FakePipeline:
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory, catalogue):
+    """8 frames whose accel stream reads the samples' mounting, and the samples."""
     path = tmp_path_factory.mktemp("live") / "usb.db3"
-    write_approach_recording(path, make_samples(catalogue, 8, 424, 240))
+    samples = make_samples(catalogue, 8, 424, 240)
+    write_approach_recording(path, samples)
+    return path, samples
+
+
+@pytest.fixture(scope="module")
+def recording_without_imu(tmp_path_factory, catalogue):
+    path = tmp_path_factory.mktemp("live") / "no-imu.db3"
+    write_approach_recording(path, make_samples(catalogue, 4, 424, 240), imu_hz=None)
     return path
 
 
 async def test_filters_and_alignment_run_on_real_frames(recording):
-    usb = FakeUsb(recording)
+    usb = FakeUsb(recording[0])
     opts = Options(width_px=424, height_px=240, filters={"decimation": {"enabled": True},
                                                          "hole_filling": {"enabled": True}})
     async with RealSenseCamera(opts, pipeline_factory=usb.pipeline) as cam:
@@ -171,11 +193,37 @@ async def test_filters_and_alignment_run_on_real_frames(recording):
     assert not cam.streaming
 
 
-async def test_usb_drop_is_logged_once_and_recovered_with_backoff(recording, caplog):
+async def test_gravity_comes_from_the_accel_stream_as_the_mounting_gives_it(recording):
+    path, samples = recording
+    truth = gravity_in_camera(samples[0].vehicle_from_camera)  # one mounting for the whole approach
+    async with RealSenseCamera(Options(width_px=424, height_px=240),
+                               pipeline_factory=FakeUsb(path).pipeline) as cam:
+        frames = [await cam.frame_after(time.monotonic(), 5.0) for _ in range(3)]
+    for f in frames:
+        assert f.gravity_mps2 == pytest.approx(truth, abs=1e-4)  # float32 in the file
+    assert abs(truth[2]) > 0.5 and float(truth @ [0, 1, 0]) > 0  # tilted, and down is +y: gravity, not the force
+    assert abs(float(frames[0].gravity_mps2 @ frames[0].gravity_mps2) ** 0.5 - STANDARD_GRAVITY_MPS2) < 1e-3
+    async with RealSenseCamera(Options(width_px=424, height_px=240, imu="off"),
+                               pipeline_factory=FakeUsb(path).pipeline) as cam:
+        assert (await cam.frame_after(time.monotonic(), 5.0)).gravity_mps2 is None
+
+
+async def test_a_camera_without_accelerometer_gives_no_gravity_and_imu_on_refuses_it(recording_without_imu):
+    async with RealSenseCamera(Options(width_px=424, height_px=240),
+                               pipeline_factory=FakeUsb(recording_without_imu).pipeline) as cam:
+        assert (await cam.frame_after(time.monotonic(), 5.0)).gravity_mps2 is None
+    cam = RealSenseCamera(Options(width_px=424, height_px=240, imu="on"),
+                          pipeline_factory=FakeUsb(recording_without_imu).pipeline)
+    with pytest.raises(InitialisationError, match="imu is 'on' but .* streams no accelerometer"):
+        await cam.open()
+    assert not cam.streaming
+    await cam.close()
+
+
+async def test_usb_drop_is_reported_once_and_a_reopen_recovers(recording, caplog):
     caplog.set_level(logging.INFO, logger="plugins.cameras.realsense")
-    usb = FakeUsb(recording)
-    opts = Options(width_px=424, height_px=240, lost_after_ms=200, reconnect_initial_ms=50, reconnect_max_ms=400)
-    cam = RealSenseCamera(opts, pipeline_factory=usb.pipeline)
+    usb = FakeUsb(recording[0])
+    cam = RealSenseCamera(Options(width_px=424, height_px=240, lost_after_ms=200), pipeline_factory=usb.pipeline)
     await cam.open()
     try:
         await cam.frame_after(time.monotonic(), 2.0)
@@ -184,27 +232,61 @@ async def test_usb_drop_is_logged_once_and_recovered_with_backoff(recording, cap
         usb.plugged = False
         with pytest.raises(OperationTimeout):  # one slow frame is not yet a lost camera
             await cam.frame_after(time.monotonic(), 0.05)
-        t_lost = time.monotonic()
-        with pytest.raises(OperationError, match="camera lost"):
+        with pytest.raises(OperationError, match=r"camera lost \(no frame for"):
             await cam.frame_after(time.monotonic(), 1.0)
         assert not cam.streaming
-        for _ in range(3):  # reconnect tries back off while the camera stays away
-            with pytest.raises(OperationError, match="camera lost"):
-                await cam.frame_after(time.monotonic(), 0.5)
-        assert usb.starts >= 2 and not cam.streaming
-
         usb.plugged = True
+        t = time.monotonic()
+        with pytest.raises(OperationError, match="camera lost; close and reopen it"):
+            await cam.frame_after(time.monotonic(), 1.0)  # the plugin does not reconnect by itself
+        assert time.monotonic() - t < 0.2 and usb.starts == 1
+        await cam.close()
+        await cam.open()
         frame = await cam.frame_after(time.monotonic(), 3.0)
-        assert frame.depth.shape == (240, 424)
-        assert cam.streaming and cam.reconnects == 1
-        assert time.monotonic() - t_lost < 3.0
+        assert frame.depth.shape == (240, 424) and cam.streaming and usb.starts == 2
     finally:
         await cam.close()
     await cam.close()
     lost = [r for r in caplog.records if "camera lost" in r.getMessage()]
-    recovered = [r for r in caplog.records if "recovered" in r.getMessage()]
     assert len(lost) == 1 and lost[0].levelno == logging.WARNING
-    assert len(recovered) == 1 and recovered[0].levelno == logging.INFO
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory, catalogue):
+    path = tmp_path_factory.mktemp("live") / "long.db3"
+    write_approach_recording(path, make_samples(catalogue, 40, 424, 240))
+    return path
+
+
+async def _until(condition, timeout_s):
+    async with asyncio.timeout(timeout_s):
+        while not condition():
+            await asyncio.sleep(0.01)
+
+
+async def test_the_frame_hub_is_the_one_layer_that_reconnects_with_backoff(long_recording, caplog):
+    caplog.set_level(logging.INFO)
+    usb = FakeUsb(long_recording, fps=30)
+    hub = FrameHub(RealSenseCamera(Options(width_px=424, height_px=240, lost_after_ms=200),
+                                   pipeline_factory=usb.pipeline), frame_timeout_s=0.3, open_timeout_s=2.0)
+    task = asyncio.create_task(hub.run())
+    try:
+        assert await hub.wait_streaming(5.0)
+        usb.plugged = False
+        await _until(lambda: not hub.streaming, 3.0)
+        await asyncio.sleep(1.0)  # several reopen tries while it stays away, backing off
+        tries_while_away = usb.starts - 1
+        assert 2 <= tries_while_away <= 5, tries_while_away  # 0.2 + 0.4 + 0.8 s of backoff (the hub's)
+        usb.plugged = True
+        await _until(lambda: hub.streaming, 5.0)
+        assert hub.faults == 1 and hub.latest is not None and hub.latest.gravity_mps2 is not None
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    messages = [r.getMessage() for r in caplog.records]
+    assert sum("fault" in m and "reconnecting with backoff" in m for m in messages) == 1
+    assert sum("streams again after" in m and "reopen tries failed" in m for m in messages) == 1
+    assert not any("reconnect" in r.getMessage() for r in caplog.records if r.name.startswith("plugins.cameras"))
 
 
 # ---------------------------------------------------------------- hardware
@@ -220,3 +302,19 @@ async def test_live_d455_delivers_aligned_frames():
         assert f.depth.shape == (480, 848) and f.color.shape == (480, 848, 3)
         assert 300 < f.intrinsics.fx < 500 and f.depth_scale_mm > 0
         assert cam.device_info.get("serial")
+
+
+@pytest.mark.hardware
+@hardware
+async def test_live_d455_gives_gravity_and_keeps_its_frame_rate():
+    """A D455 standing still, roughly level: its accelerometer gives gravity down the image (+y), and
+    reading it costs no frames (15 frames in about a second at 15 fps)."""
+    async with RealSenseCamera(Options(imu="on")) as cam:
+        await cam.frame_after(time.monotonic(), 5.0)
+        t0 = time.monotonic()
+        frames = [await cam.frame_after(time.monotonic(), 2.0) for _ in range(15)]
+        elapsed = time.monotonic() - t0
+    g = frames[-1].gravity_mps2
+    assert g is not None and abs(float(g @ g) ** 0.5 - STANDARD_GRAVITY_MPS2) < 0.5
+    assert g[1] > 0.7 * STANDARD_GRAVITY_MPS2  # the camera looks forward: gravity points down the image
+    assert elapsed < 15 / 15 + 0.3

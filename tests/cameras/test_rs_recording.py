@@ -11,7 +11,7 @@ from camera_samples import make_samples
 
 from appliance.domain import DetectionRequest, Pose
 from appliance.errors import DatasetError, OperationError
-from appliance.geometry import CameraIntrinsics
+from appliance.geometry import CameraIntrinsics, gravity_in_camera
 from appliance.recording import (RequestLog, ground_truth_path, read_recording_ground_truth, read_request_log,
                                  requests_path, write_approach_recording)
 from plugins.cameras._librealsense import bury
@@ -32,7 +32,9 @@ def play(path):
     out = []
     try:
         # Profiles die with the playback device: read what the tests need while it runs.
-        streams = {s.stream_type(): Stream(s.as_video_stream_profile()) for s in profile.get_streams()}
+        streams = {s.stream_type(): Stream(s.as_video_stream_profile()) for s in profile.get_streams()
+                   if s.is_video_stream_profile()}
+        motion = {s.stream_type(): (s.format(), s.fps()) for s in profile.get_streams() if s.is_motion_stream_profile()}
         scale = profile.get_device().first_depth_sensor().get_depth_scale()
         depth_p, color_p = (profile.get_stream(k).as_video_stream_profile() for k in (rs.stream.depth, rs.stream.color))
         ext = depth_p.get_extrinsics_to(color_p)
@@ -41,13 +43,18 @@ def play(path):
             ok, fs = pipe.try_wait_for_frames(500)
             if not ok:
                 break
-            d, c = fs.get_depth_frame(), fs.get_color_frame()
+            d, c, a = fs.get_depth_frame(), fs.get_color_frame(), fs.first_or_default(rs.stream.accel)
+            accel = None
+            if a:
+                m = a.as_motion_frame().get_motion_data()
+                accel = (a.get_timestamp(), (m.x, m.y, m.z))
             out.append((d.get_frame_number(), c.get_frame_number(), d.get_timestamp(), c.get_timestamp(),
-                        np.asanyarray(d.get_data()).copy(), np.asanyarray(c.get_data()).copy()))
-            del fs, d, c  # no frame may outlive the playback device
+                        np.asanyarray(d.get_data()).copy(), np.asanyarray(c.get_data()).copy(), accel))
+            del fs, d, c, a  # no frame may outlive the playback device
     finally:
         pipe.stop()
         bury(pipe, profile, cfg)
+    streams.update(motion)
     return streams, scale, ext, out
 
 
@@ -57,7 +64,9 @@ def test_frames_intrinsics_units_and_count_survive_the_real_pipeline(tmp_path, c
     assert write_approach_recording(path, iter(samples), fps=15) == 12
 
     streams, scale, ext, frames = play(path)
-    assert set(streams) == {rs.stream.depth, rs.stream.color}
+    assert set(streams) == {rs.stream.depth, rs.stream.color, rs.stream.accel}
+    assert streams[rs.stream.accel] == (rs.format.motion_xyz32f, 63)
+    streams.pop(rs.stream.accel)
     assert streams[rs.stream.depth].format == rs.format.z16
     assert streams[rs.stream.color].format == rs.format.rgb8
     assert streams[rs.stream.color].fps == 15
@@ -70,11 +79,26 @@ def test_frames_intrinsics_units_and_count_survive_the_real_pipeline(tmp_path, c
     assert scale == pytest.approx(0.0001, rel=1e-7)  # float32 in the file
 
     assert len(frames) == 12
-    for k, (dn, cn, dts, cts, depth, color) in enumerate(frames):
+    force = -gravity_in_camera(samples[0].vehicle_from_camera)  # the accelerometer reads the floor's push
+    for k, (dn, cn, dts, cts, depth, color, accel) in enumerate(frames):
         assert (dn, cn) == (k, k)
         assert dts == cts == pytest.approx(k * 1000 / 15, abs=1e-6)
         assert np.array_equal(depth, samples[k].frame.depth), f"depth of frame {k} differs"
         assert np.array_equal(color, samples[k].frame.color), f"colour of frame {k} differs"
+        # each frameset carries the newest accel sample at or before its frame (63 Hz: one each 15.87 ms)
+        accel_ts, xyz = accel
+        assert dts - 1000 / 63 < accel_ts <= dts + 1e-6
+        assert xyz == pytest.approx(force, abs=1e-5)
+
+
+def test_without_imu_the_recording_has_no_accel_stream(tmp_path, catalogue):
+    path = tmp_path / "still.db3"
+    write_approach_recording(path, make_samples(catalogue, 3, 160, 120), imu_hz=None)
+    streams, _, _, frames = play(path)
+    assert set(streams) == {rs.stream.depth, rs.stream.color} and len(frames) == 3
+    assert all(f[-1] is None for f in frames)
+    with pytest.raises(OperationError, match="imu_hz must be an integer"):
+        write_approach_recording(path, make_samples(catalogue, 1, 160, 120), imu_hz=0)
 
 
 def test_intrinsics_not_representable_in_float32_come_back_rounded(tmp_path, catalogue):
