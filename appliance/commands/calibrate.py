@@ -150,6 +150,10 @@ async def _grab(config: object, frames: int) -> list[RGBDFrame]:
     return out
 
 
+_NO_GRAVITY = ("none from this camera (no accelerometer: a dataset, a recording without an accel stream, "
+               "a camera without an IMU, or `imu: off`): not checked")
+
+
 def _report(result: CalibrationResult) -> str:
     e = result.evidence
     lines = [f"frames {e.frames}, board seen in {e.board_frames} with {e.board_corners} corners "
@@ -157,7 +161,7 @@ def _report(result: CalibrationResult) -> str:
              f"residuals: board corners {e.board_rms_px:.3f} px RMS; floor {e.floor_rms_at_1m_mm:.2f} mm RMS at 1 m "
              f"({e.floor_points} points, {e.floor_inlier_share * 100:.0f} % of the candidates); board depth "
              f"{e.depth_scale_rms_mm:.2f} mm RMS ({e.depth_scale_pixels} pixels)",
-             "gravity: " + ("none from this camera (the live realsense plugin does not read the D455's IMU yet): not checked" if e.gravity_deg is None
+             "gravity: " + (_NO_GRAVITY if e.gravity_deg is None
                             else f"floor normal {e.gravity_deg:.3f} deg off the IMU's gravity"),
              f"board alone vs floor: height {e.board_floor_height_mm:+.1f} mm, pitch {e.board_floor_pitch_deg:+.3f} "
              f"deg, roll {e.board_floor_roll_deg:+.3f} deg"]

@@ -81,3 +81,45 @@ def test_no_board_in_view_is_one_clear_error(synthetic_site, capsys):
                  "--dictionary", "DICT_6X6_50"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("carrier-appliance calibrate: error: the 6x4 ChArUco board (DICT_6X6_50")
+
+
+@pytest.fixture(scope="module")
+def recorded_site(tmp_path_factory):
+    """Seed 5's scene as two .db3 recordings whose accel streams read its gravity: one as mounted, one
+    from an IMU turned 3 deg about the camera's x axis; and the truth."""
+    from types import SimpleNamespace
+
+    from calibration_parts import rotated_gravity
+
+    from appliance.commands._calibration_synth import scene_for_seed
+    from appliance.recording import write_approach_recording
+    from appliance.synth.board_scene import render_calibration_frames
+
+    root = tmp_path_factory.mktemp("recorded")
+    scene = scene_for_seed(5, (848, 480))
+    frames = render_calibration_frames(scene, 6)
+    vfc = scene.mounting.vehicle_from_camera()
+    configs = {}
+    for name, fs in (("level", frames), ("turned", rotated_gravity(frames, 3.0))):
+        path = root / f"{name}.db3"
+        write_approach_recording(path, [SimpleNamespace(frame=f, vehicle_from_camera=vfc, carriers=[], request=None)
+                                        for f in fs])
+        configs[name] = root / f"{name}.yaml"
+        configs[name].write_text("camera:\n  plugin: realsense-playback\n"
+                                 f"  options: {{path: {path}, real_time: false, loop: false}}\n")
+    p = scene.placement.pose
+    return configs, f"{p.depth_mm:.3f},{p.offset_mm:.3f},{p.yaw_deg:.3f}"
+
+
+def test_run_on_a_recording_checks_the_floor_against_its_accelerometer(recorded_site, capsys):
+    configs, board_at = recorded_site
+    assert main(["calibrate", "run", "--config", str(configs["level"]), "--frames", "6", "--board-at", board_at]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("gravity: "))
+    assert line.startswith("gravity: floor normal ") and line.endswith(" deg off the IMU's gravity")
+    assert float(line.split()[3]) < 0.2
+    code = main(["calibrate", "run", "--config", str(configs["turned"]), "--frames", "6", "--board-at", board_at,
+                 "--json"])
+    answer = json.loads(capsys.readouterr().out)
+    assert code == 1 and [r["check"] for r in answer["refusals"]] == ["gravity"]
+    assert answer["refusals"][0]["measured"] == pytest.approx(3.0, abs=0.2)
