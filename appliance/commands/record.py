@@ -2,8 +2,9 @@
 
 librealsense's own recorder runs on the live pipeline
 (``rs.config.enable_record_to_file``), so the file holds the raw depth and
-colour streams with the device's calibration; ``realsense-playback`` aligns
-depth to colour when it replays it. Requests seen while recording go to
+colour streams with the device's calibration, and the accelerometer's stream
+when the camera has one (a D455 has); ``realsense-playback`` aligns depth to
+colour when it replays it and reads gravity from the accel stream. Requests seen while recording go to
 ``<name>.requests.jsonl`` through ``LiveRecording.request_log.log(request,
 time.monotonic())``, which the service can call from its request handler.
 """
@@ -79,18 +80,15 @@ class LiveRecording:
         self._rs: Any = None
         self.frames = 0
         self.started_s = 0.0
+        self.accel_fps: int | None = None  # the accelerometer's rate in the recording, None: not recorded
 
     def start(self) -> None:
         import pyrealsense2 as rs
 
+        from plugins.cameras._imu import slowest_accel_fps  # the live camera's choice of accel rate
+
         self._rs = rs
-        serials = [d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()]
-        if not serials:
-            raise InitialisationError("no RealSense device found: connect the D455 (USB 3) and check "
-                                      "`rs-enumerate-devices` or dmesg")
-        if self.serial and self.serial not in serials:
-            raise InitialisationError(f"no RealSense device with serial {self.serial} found "
-                                      f"(connected: {', '.join(serials)})")
+        device = self._device()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.path.unlink(missing_ok=True)
         cfg = rs.config()
@@ -98,6 +96,9 @@ class LiveRecording:
             cfg.enable_device(self.serial)
         cfg.enable_stream(rs.stream.depth, self.width_px, self.height_px, rs.format.z16, self.fps)
         cfg.enable_stream(rs.stream.color, self.width_px, self.height_px, rs.format.rgb8, self.fps)
+        self.accel_fps = slowest_accel_fps(rs, device)
+        if self.accel_fps is not None:  # so that a replay can check the floor against gravity too
+            cfg.enable_stream(rs.stream.accel, rs.format.motion_xyz32f, self.accel_fps)
         cfg.enable_record_to_file(str(self.path))
         pipe = rs.pipeline()
         try:
@@ -109,12 +110,30 @@ class LiveRecording:
         self.started_s = time.monotonic()
         self.request_log = RequestLog(self.path, self.started_s)
 
+    def _device(self) -> Any:
+        rs = self._rs
+        devices = list(rs.context().query_devices())
+        serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
+        if not serials:
+            raise InitialisationError("no RealSense device found: connect the D455 (USB 3) and check "
+                                      "`rs-enumerate-devices` or dmesg")
+        if self.serial and self.serial not in serials:
+            raise InitialisationError(f"no RealSense device with serial {self.serial} found "
+                                      f"(connected: {', '.join(serials)})")
+        return devices[serials.index(self.serial)] if self.serial else devices[0]
+
     def wait_frame(self, timeout_s: float = 1.0) -> bool:
-        """Drive the pipeline (it records what it delivers); False when no frame came in time."""
-        ok, _ = self._pipe.try_wait_for_frames(int(timeout_s * 1000))
-        if ok:
-            self.frames += 1
-        return bool(ok)
+        """Drive the pipeline (it records what it delivers); False when no video frame came in time
+        (a frameset of accel samples alone is not a frame)."""
+        deadline = time.monotonic() + timeout_s
+        while (remaining_ms := int((deadline - time.monotonic()) * 1000)) > 0:
+            ok, fs = self._pipe.try_wait_for_frames(remaining_ms)
+            if not ok:
+                return False
+            if fs.get_depth_frame():
+                self.frames += 1
+                return True
+        return False
 
     def stop(self) -> RecordingSummary:
         pipe, self._pipe = self._pipe, None
@@ -160,7 +179,9 @@ def run(args: argparse.Namespace) -> int:
     rec = LiveRecording(args.output, **_camera_args(args))
     rec.start()
     stop = threading.Event()
-    print(f"recording to {rec.path} ({'Ctrl-C to stop' if not args.seconds else f'{args.seconds:g} s'})")
+    imu = "none on this camera" if rec.accel_fps is None else f"{rec.accel_fps} Hz"
+    print(f"recording to {rec.path}, accelerometer {imu} "
+          f"({'Ctrl-C to stop' if not args.seconds else f'{args.seconds:g} s'})")
     missed = 0
     try:
         while not stop.is_set():

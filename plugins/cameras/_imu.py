@@ -107,6 +107,14 @@ def add_accel_frames(rs: Any, frames: Any, mean: AccelMean) -> None:
         mean.add(f.get_timestamp(), (d.x, d.y, d.z))
 
 
+def slowest_accel_fps(rs: Any, device: Any) -> int | None:
+    """The slowest accel rate a device offers (D455: 63 of 63/250 Hz; the mean needs no more), or None
+    for a device without an accelerometer."""
+    rates = [p.fps() for sensor in device.query_sensors() for p in sensor.get_stream_profiles()
+             if p.stream_type() == rs.stream.accel and p.format() == rs.format.motion_xyz32f]
+    return min(rates) if rates else None
+
+
 def find_accel_stream(rs: Any, profile: Any) -> Any | None:
     """The accel stream a started pipeline delivers, or None."""
     for s in profile.get_streams():

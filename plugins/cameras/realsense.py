@@ -31,7 +31,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from appliance.camera import CameraSource
 from appliance.domain import RGBDFrame
 from appliance.errors import InitialisationError, OperationError, OperationTimeout
-from plugins.cameras._imu import AccelMean, accel_to_color_rotation, add_accel_frames, find_accel_stream
+from plugins.cameras._imu import (AccelMean, accel_to_color_rotation, add_accel_frames, find_accel_stream,
+                                  slowest_accel_fps)
 from plugins.cameras._librealsense import frameset_to_rgbd, import_rs, stop_and_bury
 
 log = logging.getLogger(__name__)
@@ -223,12 +224,7 @@ class RealSenseCamera(CameraSource):
         return devices[serials.index(self.options.serial)]
 
     def _accel_fps(self, device: Any) -> int | None:
-        """The slowest accel rate the device offers (D455: 63 of 63/250 Hz; the mean needs no more), or None."""
-        if self.options.imu == "off":
-            return None
-        rates = [p.fps() for sensor in device.query_sensors() for p in sensor.get_stream_profiles()
-                 if p.stream_type() == self._rs.stream.accel and p.format() == self._rs.format.motion_xyz32f]
-        return min(rates) if rates else None
+        return None if self.options.imu == "off" else slowest_accel_fps(self._rs, device)
 
     def _start(self) -> None:
         accel_fps = None if self._pipeline_factory else self._accel_fps(self._find_device())

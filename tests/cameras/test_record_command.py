@@ -82,3 +82,17 @@ def test_live_recording_plays_back(tmp_path):
     assert summary.frames >= 15 and summary.requests == 1
     assert len(read_request_log(summary.path)) == 1
     assert summary.path.stat().st_size > 0
+
+
+@pytest.mark.hardware
+@pytest.mark.skipif(len(rs.context().query_devices()) == 0, reason="no RealSense camera connected")
+async def test_a_d455_recording_replays_with_its_accelerometers_gravity(tmp_path):
+    from appliance import registry
+
+    out = tmp_path / "live.db3"
+    assert main(["record", str(out), "--seconds", "2"]) == 0
+    cls = registry.load("cameras", "realsense-playback")
+    async with cls(cls.Options(path=out, real_time=False, loop=False)) as cam:
+        frames = [await cam.frame_after(0.0, 5.0) for _ in range(5)]
+    g = frames[-1].gravity_mps2
+    assert g is not None and 9.3 < float(g @ g) ** 0.5 < 10.3
