@@ -396,6 +396,22 @@ def _same_camera(a: RGBDFrame, b: RGBDFrame) -> bool:
     return a.intrinsics == b.intrinsics and a.depth_scale_mm == b.depth_scale_mm
 
 
+def _check_writer_arguments(path: Path | str, fps: Any, imu_hz: Any) -> Path:
+    p = check_db3_path(path)
+    if not (isinstance(fps, int) and 1 <= fps <= 300):
+        raise OperationError(f"fps must be an integer 1..300, got {fps!r}")
+    if imu_hz is not None and not (isinstance(imu_hz, int) and 1 <= imu_hz <= 1000):
+        raise OperationError(f"imu_hz must be an integer 1..1000 or None, got {imu_hz!r}")
+    return p
+
+
+def _gt_header_json(path: Path, fps: int, frame: RGBDFrame) -> str:
+    intr = frame.intrinsics
+    return json.dumps({"format": GT_FORMAT, "version": GT_VERSION, "recording": path.name, "fps": fps,
+                       "width": intr.width, "height": intr.height, "cam_K": intr.cam_K(),
+                       "depth_scale_mm": frame.depth_scale_mm})
+
+
 def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int = 15,
                              imu_hz: int | None = IMU_HZ) -> int:
     """Write samples (duck-typed: .frame, .vehicle_from_camera, .carriers, .request) as a ``.db3``
@@ -408,11 +424,7 @@ def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int 
     """
     import pyrealsense2 as rs
 
-    path = check_db3_path(path)
-    if not (isinstance(fps, int) and 1 <= fps <= 300):
-        raise OperationError(f"fps must be an integer 1..300, got {fps!r}")
-    if imu_hz is not None and not (isinstance(imu_hz, int) and 1 <= imu_hz <= 1000):
-        raise OperationError(f"imu_hz must be an integer 1..1000 or None, got {imu_hz!r}")
+    path = _check_writer_arguments(path, fps, imu_hz)
     gt_path = ground_truth_path(path)
     tmp_gt = gt_path.with_name(gt_path.name + ".tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -426,10 +438,7 @@ def write_approach_recording(path: Path | str, samples: Iterable[Any], fps: int 
                 frame: RGBDFrame = sample.frame
                 ts_ms = k * 1000.0 / fps
                 if writer is None:
-                    intr = frame.intrinsics
-                    out.write(json.dumps({"format": GT_FORMAT, "version": GT_VERSION, "recording": path.name,
-                                          "fps": fps, "width": intr.width, "height": intr.height,
-                                          "cam_K": intr.cam_K(), "depth_scale_mm": frame.depth_scale_mm}) + "\n")
+                    out.write(_gt_header_json(path, fps, frame) + "\n")
                     try:
                         writer = _SoftwareRecorder(rs, path, frame, fps, imu_hz)
                     except RuntimeError as exc:

@@ -186,10 +186,11 @@ class RealSenseCamera(CameraSource):
             except RuntimeError as exc:
                 raise InitialisationError(f"camera {self.key}: {self._describe_start_error(exc)}") from exc
             self._open, self._lost = True, False
+        o = self.options
         log.info("RealSense %s started: %dx%d @ %d fps, filters: %s, accelerometer: %s",
-                 self.device_info.get("serial", "?"), self.options.width_px, self.options.height_px,
-                 self.options.fps, ", ".join(n for n, _ in build_filter_chain(self._rs, self.options.filters)) or "none",
-                 "read" if self._accel is not None else f"not read (imu: {self.options.imu})")
+                 self.device_info.get("serial", "?"), o.width_px, o.height_px, o.fps,
+                 ", ".join(n for n, _ in build_filter_chain(self._rs, o.filters)) or "none",
+                 "read" if self._accel is not None else f"not read (imu: {o.imu})")
 
     def _describe_start_error(self, exc: RuntimeError) -> str:
         o = self.options
