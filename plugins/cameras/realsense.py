@@ -230,7 +230,14 @@ class RealSenseCamera(CameraSource):
     def _start(self) -> None:
         accel_fps = None if self._pipeline_factory else self._accel_fps(self._find_device())
         pipe = self._pipeline_factory() if self._pipeline_factory else self._rs.pipeline()
-        profile = pipe.start(self._config(accel_fps))
+        try:
+            profile = pipe.start(self._config(accel_fps))
+        except RuntimeError as exc:
+            if accel_fps is None or self.options.imu == "on":
+                raise
+            # auto: the accelerometer is for a check of calibrate's; it must not keep the camera down
+            log.warning("RealSense accelerometer did not start (%s); streaming without it", exc)
+            profile = pipe.start(self._config(None))
         # Processing blocks keep the last frames they saw; they live and die with their pipeline.
         self._filters = build_filter_chain(self._rs, self.options.filters)
         self._align = self._rs.align(self._rs.stream.color)
