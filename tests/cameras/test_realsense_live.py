@@ -274,9 +274,9 @@ async def test_the_frame_hub_is_the_one_layer_that_reconnects_with_backoff(long_
         assert await hub.wait_streaming(5.0)
         usb.plugged = False
         await _until(lambda: not hub.streaming, 3.0)
-        await asyncio.sleep(1.0)  # several reopen tries while it stays away, backing off
-        tries_while_away = usb.starts - 1
-        assert 2 <= tries_while_away <= 5, tries_while_away  # 0.2 + 0.4 + 0.8 s of backoff (the hub's)
+        down = time.monotonic()
+        await _until(lambda: usb.starts >= 3, 5.0)  # two reopen tries while it stays away
+        assert time.monotonic() - down >= 0.2 + 0.4 - 0.05  # the hub's backoff before each, doubling
         usb.plugged = True
         await _until(lambda: hub.streaming, 5.0)
         assert hub.faults == 1 and hub.latest is not None and hub.latest.gravity_mps2 is not None
