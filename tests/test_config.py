@@ -473,6 +473,14 @@ def test_realsense_stream_size_is_checked(tmp_path):
                                   f"424x240, 480x270, 640x360, 640x480, 848x480, 1280x720")
 
 
+def test_realsense_reconnect_options_of_0_2_say_they_were_removed(tmp_path):
+    # The frame hub owns reconnecting now; a 0.2 configuration must say so, not just "extra input".
+    _real_camera("realsense")
+    path = write(tmp_path, "camera:\n  plugin: realsense\n  options:\n    reconnect_max_ms: 5000\n")
+    assert only_problem(path) == (f"{path}:3: camera.options: reconnect_max_ms: removed in 0.3: the service's frame "
+                                  "hub reopens a lost camera with its own backoff; remove it")
+
+
 def test_validate_config_output_into_a_closed_pipe_is_quiet():
     # `validate-config FILE | head -3`: the reader is gone before the output is written.
     import os

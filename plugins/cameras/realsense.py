@@ -89,6 +89,12 @@ class FilterOptions(_Strict):
     hole_filling: HoleFillingOptions = Field(default_factory=HoleFillingOptions, description="Hole filling filter.")
 
 
+REMOVED_OPTIONS = {
+    key: "removed in 0.3: the service's frame hub reopens a lost camera with its own backoff; remove it"
+    for key in ("reconnect_initial_ms", "reconnect_max_ms")
+}
+
+
 class Options(_Strict):
     serial: str | None = Field(None, min_length=1, description="Serial number of the camera; none: the first "
                                                                "RealSense found.")
@@ -108,6 +114,16 @@ class Options(_Strict):
         "auto", description="Read the accelerometer, whose gravity `calibrate` checks the floor against: auto: "
                             "when the camera has one (a D455 has, a D415/D435 has not); on: refuse a camera "
                             "without one; off: never.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _removed_keys(cls, data: Any) -> Any:
+        # A configuration written for 0.2 may still set these: say what became of them, not "extra input".
+        if isinstance(data, dict):
+            removed = sorted(REMOVED_OPTIONS.keys() & data.keys())
+            if removed:
+                raise ValueError("; ".join(f"{key}: {REMOVED_OPTIONS[key]}" for key in removed))
+        return data
 
     @model_validator(mode="after")
     def _consistent(self) -> Options:
