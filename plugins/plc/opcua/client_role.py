@@ -26,6 +26,7 @@ from asyncua.common.ua_utils import data_type_to_variant_type
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 from asyncua.crypto.uacrypto import CertProperties
 
+from appliance.backoff import Backoff
 from appliance.errors import ConfigError, OperationError, OperationTimeout
 from appliance.plc.feed import RequestFeed
 from appliance.plc.link import REQUEST_FIELDS, RESPONSE_FIELDS, RequestBlock, ResponseBlock
@@ -164,7 +165,7 @@ class ClientRole:
 
     # -- supervisor -----------------------------------------------------------------------------
     async def _supervise(self) -> None:
-        delay = self.options.reconnect_initial_ms / 1000
+        backoff = Backoff(self.options.reconnect_initial_ms / 1000, self.options.reconnect_max_ms / 1000)
         timeout_s = self.options.io_timeout_ms / 1000
         plc = urlparse(connect_url(self.options.effective_endpoint))
         current_peer.set((plc.hostname, plc.port or 4840))  # a refused PLC certificate names the PLC
@@ -187,7 +188,7 @@ class ClientRole:
                 else:
                     _log.info("OPC UA: connected to the PLC at %s", client.server_url.geturl())
                 self._fault = None
-                delay = self.options.reconnect_initial_ms / 1000
+                backoff.reset()
                 self._attempted.set()
                 await self._lost.wait()
                 self._note_fault(f"connection lost ({self._lost_reason})")
@@ -205,8 +206,7 @@ class ClientRole:
                 self._attempted.set()
                 if client is not None:
                     await close_client(client, timeout_s)
-            await asyncio.sleep(delay)
-            delay = min(delay * 2, self.options.reconnect_max_ms / 1000)
+            await backoff.sleep()
 
     def _note_fault(self, text: str) -> None:
         # Each reason once while the fault lasts: the first is often only "connection refused" (the PLC
