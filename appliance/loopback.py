@@ -60,7 +60,7 @@ async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.
     protocol = load_protocol(config.plc.plugin)
     config = with_loopback_plc(config, free_loopback_port())
     options = config.plc.options
-    role = getattr(options, "role", protocol.default_role)
+    role = options.role  # every PlcLink.Options has one (appliance/plc/link.py)
     side = protocol.plc_side(role, options)
     service = Service(config, **service_kwargs)
     side_open = False
@@ -110,8 +110,4 @@ async def loopback_appliance(config: AppConfig, *, ready_timeout_s: float = 120.
 
 def plc_address(service: Service) -> str:
     """Where the service's PLC link is (for messages): host:port or the OPC UA endpoint."""
-    opts = service.link.options
-    endpoint = getattr(opts, "endpoint", None)
-    if endpoint:
-        return str(endpoint)
-    return f"{getattr(opts, 'host', '127.0.0.1')}:{getattr(opts, 'port', '?')}"
+    return service.link.address

@@ -10,11 +10,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from appliance.plc.link import DetectHandler, PlcLink, RequestBlock, ResponseBlock
+from appliance.plc.link import DetectHandler, PlcConnection, PlcLink, RequestBlock, ResponseBlock
 
 
-class ResponseTap(PlcLink):
-    """A PlcLink that forwards everything to ``inner`` and calls ``on_result(block)`` per new result written."""
+class ResponseTap(PlcConnection):
+    """A connection that forwards everything to the plugin's link ``inner`` and calls ``on_result(block)`` per
+    new result written. Not a PlcLink itself: the protocol's class hooks belong to the plugin it wraps."""
 
     def __init__(self, inner: PlcLink, on_result: Callable[[ResponseBlock], None]) -> None:
         super().__init__(inner.options)

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 from appliance.domain import DetectionRequest, DetectionResult, ResultCode
 from appliance.errors import OperationError
 from appliance.plc.handshake import Actions, Handshake, HandshakeSettings, Job, WorkingRange
-from appliance.plc.link import PlcLink, RequestBlock, ResponseBlock
+from appliance.plc.link import PlcConnection, RequestBlock, ResponseBlock
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class ExchangeStats:
 class PlcExchange:
     """The appliance's PLC loop: one link, one handshake, one detection at a time."""
 
-    def __init__(self, link: PlcLink, detect: Detect, *, settings: HandshakeSettings | None = None,
+    def __init__(self, link: PlcConnection, detect: Detect, *, settings: HandshakeSettings | None = None,
                  known_carrier_type: Callable[[int], bool] | None = None, ready: Ready | None = None,
                  working_range: WorkingRange | None = None,
                  read_timeout_s: float = 0.5, write_timeout_s: float = 1.0,

@@ -4,32 +4,14 @@ Used by ``carrier-appliance plc-sim``, ``bench-plc``, the demo and the tests.
 It talks to the appliance only through a :class:`~appliance.plc.plc_side.PlcSide`,
 so every rule it checks is checked the same way for every protocol and role.
 
-Protocol plugin modules
------------------------
+Protocols
+---------
 A protocol is chosen by its registry key (``appliance.registry``, kind
-``plc``: "modbus", "opcua"). The module that defines the registered link
-class must expose, next to the class:
-
-- ``<LinkClass>.Options``: the pydantic options model (frozen, extra=forbid)
-  with a field ``role: Literal["client", "server"]``; the same model the
-  appliance's configuration section ``plc.options`` is validated with.
-- ``plc_side(role: str, options) -> PlcSide``: the PLC's end for an appliance
-  in ``role`` with these options (appliance ``client`` -> the PLC side is a
-  server at ``options``' address; appliance ``server`` -> the PLC side is a
-  client of it). ``options`` may be the model or a plain dict.
-- ``register_map(options) -> list[appliance.plc.fields.RegisterRow]``: the
-  effective map (addresses or NodeIds) for ``carrier-appliance registers``.
-
-Optional, next to them:
-
-- ``DEFAULT_ROLE`` (str) when the protocol's default role is not the
-  ``Options`` default;
-- ``LOCATION_HEADING`` (str): the column heading of ``RegisterRow.location``
-  ("address", "NodeId"); default "address/NodeId";
-- ``loopback_options(port: int) -> dict``: option keys that put both ends on
-  127.0.0.1:port (``bench-plc``); default ``{"host": "127.0.0.1", "port": port}``;
-- ``bench_target_ms(options) -> float``: the request-to-DONE p99 target that
-  ``bench-plc`` checks (Modbus: poll period + 5 ms; OPC UA: 20 ms).
+``plc``: "modbus", "opcua", or a third-party key from the entry point group
+``carrier_appliance.plc``). The registered class is a
+:class:`~appliance.plc.link.PlcLink`; its class methods give the options model,
+the PLC's end of the exchange, the register map and the loopback and bench
+settings (see that class for what is required and what has a default).
 
 Rules checked (docs/plc-interface.md), on every response block read:
 DONE and BUSY never together; VALID only with result_code OK and finite
@@ -44,12 +26,11 @@ never stands still for longer than ``heartbeat_stall_s``.
 from __future__ import annotations
 
 import asyncio
+import inspect
 import math
-import sys
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from types import ModuleType
 from typing import Any
 
 import pydantic
@@ -65,20 +46,18 @@ from appliance.plc.plc_side import PlcSide
 # ------------------------------------------------------------------ protocols
 @dataclass(frozen=True)
 class ProtocolPlugin:
-    """A PLC protocol chosen by name, with its simulator and register-map hooks."""
+    """A PLC protocol chosen by name: its link class, and options validated as ``plc.options`` would be."""
 
     name: str
     link_class: type[PlcLink]
-    module: ModuleType
 
     @property
     def options_model(self) -> Any:
-        return self.link_class.Options  # type: ignore[attr-defined]
+        return self.link_class.Options
 
     @property
     def default_role(self) -> str:
-        role = getattr(self.module, "DEFAULT_ROLE", None)
-        return role or self.options_model.model_fields["role"].default
+        return self.link_class.default_role()
 
     def options(self, data: Any = None, **overrides: Any) -> Any:
         """Validated options; ``overrides`` replace keys of ``data``."""
@@ -93,34 +72,33 @@ class ProtocolPlugin:
             raise ConfigError(f"invalid {self.name} options: " + "; ".join(problems), problems) from exc
 
     def plc_side(self, role: str, options: Any) -> PlcSide:
-        return self.module.plc_side(role, options)
+        return self.link_class.plc_side(role, options)
 
     def register_map(self, options: Any) -> list[RegisterRow]:
-        return self.module.register_map(options)
+        return self.link_class.register_map(options)
 
     @property
     def location_heading(self) -> str:
-        return getattr(self.module, "LOCATION_HEADING", "address/NodeId")
+        return self.link_class.location_heading
 
     def loopback_options(self, port: int) -> dict[str, Any]:
-        hook = getattr(self.module, "loopback_options", None)
-        return dict(hook(port)) if hook else {"host": "127.0.0.1", "port": port}
+        return dict(self.link_class.loopback_options(port))
 
     def bench_target_ms(self, options: Any) -> float | None:
-        hook = getattr(self.module, "bench_target_ms", None)
-        return float(hook(options)) if hook else None
+        target = self.link_class.bench_target_ms(options)
+        return None if target is None else float(target)
 
 
 def load_protocol(name: str) -> ProtocolPlugin:
+    """The protocol registered as ``name``; PluginUnavailable when it is not a complete PlcLink."""
     cls = registry.load("plc", name)
-    module = sys.modules[cls.__module__]
-    missing = [attr for attr in ("plc_side", "register_map") if not callable(getattr(module, attr, None))]
-    if not hasattr(cls, "Options"):
-        missing.append(f"{cls.__name__}.Options")
-    if missing:
-        raise PluginUnavailable(f"PLC plugin {name!r} ({cls.__module__}) lacks {', '.join(missing)} "
-                                "(see appliance/plc/sim.py)")
-    return ProtocolPlugin(name, cls, module)
+    if not (isinstance(cls, type) and issubclass(cls, PlcLink)):
+        raise PluginUnavailable(f"PLC plugin {name!r} ({cls!r}) is not a subclass of appliance.plc.link.PlcLink")
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    if inspect.isabstract(cls):
+        raise PluginUnavailable(f"PLC plugin {name!r} ({where}) lacks "
+                                f"{', '.join(sorted(cls.__abstractmethods__))} (see appliance/plc/link.py)")
+    return ProtocolPlugin(name, cls)
 
 
 # ------------------------------------------------------------------- scripts

@@ -19,7 +19,7 @@ from appliance.plc.handshake import HandshakeSettings
 from appliance.plc.link import ControlBits, RequestBlock, ResponseBlock, StatusBits
 from appliance.plc.sim import PlcSimulator, SimRequest, block_violations
 from plugins.plc.modbus import ModbusLink, ModbusOptions, plc_side, register_map
-from plugins.plc.modbus_codec import WORD_ORDERS, RegisterCodec, float_to_registers, registers_to_float
+from plugins.plc.modbus.codec import WORD_ORDERS, RegisterCodec, float_to_registers, registers_to_float
 
 pytestmark = pytest.mark.timeout(30)
 

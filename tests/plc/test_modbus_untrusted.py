@@ -18,7 +18,7 @@ from pymodbus.exceptions import ModbusIOException
 from pymodbus.framer import FramerSocket
 
 from plugins.plc.modbus import ModbusLink
-from plugins.plc.modbus_server import served_decoder
+from plugins.plc.modbus.server import served_decoder
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -96,7 +96,7 @@ async def test_a_flood_of_bad_frames_logs_one_line_per_cause_and_address_and_no_
     half = frames_per_connection * connections // 2
     # closing the server writes the pending summaries, one per cause, naming the range of client ports
     summaries = sorted(line.split(" WARNING ")[1].split(" (ports ")[0] for line in summary_lines if "more:" in line)
-    assert summaries == [f"plugins.plc.modbus_server: {half - 1} more: Modbus request with function code {fc} "
+    assert summaries == [f"plugins.plc.modbus.server: {half - 1} more: Modbus request with function code {fc} "
                          f"refused with exception 01 (illegal function) from 127.0.0.1" for fc in (17, 21)]
 
 

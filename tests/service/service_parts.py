@@ -25,8 +25,7 @@ from appliance.errors import OperationError
 from appliance.geometry import CameraIntrinsics
 from appliance.plc.link import ControlBits, RequestBlock, ResponseBlock, StatusBits
 from appliance.service import Service
-from plugins.plc.modbus import ModbusLink
-from plugins.plc.modbus_plc import ModbusPlcServer
+from plugins.plc.modbus import ModbusLink, ModbusPlcServer
 
 STAND_IN_DELTA = Pose(3.0, -2.0, 0.5)
 

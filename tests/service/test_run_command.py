@@ -71,7 +71,7 @@ def test_start_up_failure_names_the_cause_and_never_reports_ready(tmp_path):
 
 @pytest.mark.skipif(not DEFAULT_MODEL_PATH.exists(), reason="the shipped landmark model is not in the tree yet")
 async def test_run_reports_ready_feeds_the_watchdog_answers_and_stops_on_sigterm(tmp_path):
-    from plugins.plc.modbus_plc import ModbusPlcClient
+    from plugins.plc.modbus import ModbusPlcClient
 
     port = free_loopback_port()
     config = tmp_path / "appliance.yaml"
@@ -206,7 +206,7 @@ def _flip_bytes(path: Path) -> None:
 async def test_sighup_reloads_the_model_and_a_bad_file_keeps_the_loaded_one_with_the_plc_link_up(tmp_path):
     import shutil
 
-    from plugins.plc.modbus_plc import ModbusPlcClient
+    from plugins.plc.modbus import ModbusPlcClient
 
     model = tmp_path / "model" / DEFAULT_MODEL_PATH.name
     model.parent.mkdir()
@@ -267,7 +267,7 @@ async def test_sighup_reloads_the_model_and_a_bad_file_keeps_the_loaded_one_with
 
 
 async def test_signals_during_a_continuous_request_reload_keeps_it_going_and_sigterm_ends_it_cleanly(tmp_path):
-    from plugins.plc.modbus_plc import ModbusPlcServer
+    from plugins.plc.modbus import ModbusPlcServer
 
     # the appliance is the PLC's client, so the PLC's registers outlive the appliance and show its last write
     plc = ModbusPlcServer({"role": "client", "host": "127.0.0.1", "port": 0})

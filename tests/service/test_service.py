@@ -99,7 +99,7 @@ async def test_plc_restart_mid_run_leaves_the_service_answering(known_type):
         await plc.side.close()  # the PLC goes away ...
         await asyncio.sleep(0.3)
         assert not service.link.connected
-        from plugins.plc.modbus_plc import ModbusPlcServer
+        from plugins.plc.modbus import ModbusPlcServer
 
         plc.side = ModbusPlcServer({"role": "client", "host": "127.0.0.1", "port": port})
         await plc.side.open()  # ... and comes back on the same port

@@ -59,7 +59,7 @@ async def _wait_ready(url: str, proc: subprocess.Popen, timeout_s: float = 90.0)
 
 
 async def _plc_request(port: int, request_id: int) -> None:
-    from plugins.plc.modbus_plc import ModbusPlcClient
+    from plugins.plc.modbus import ModbusPlcClient
 
     plc = ModbusPlcClient({"role": "server", "host": "127.0.0.1", "port": port})
     await plc.open()

@@ -26,8 +26,7 @@ from appliance.geometry import CameraIntrinsics, project_landmarks
 from appliance.loopback import free_loopback_port
 from appliance.plc.link import StatusBits
 from appliance.service import Service
-from plugins.plc.modbus import ModbusLink
-from plugins.plc.modbus_plc import ModbusPlcServer
+from plugins.plc.modbus import ModbusLink, ModbusPlcServer
 
 TOKEN = "0123456789abcdef0123"
 

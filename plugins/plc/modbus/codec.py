@@ -14,7 +14,6 @@ import math
 import struct
 from typing import Literal
 
-from appliance.plc.fields import FIELDS, RegisterRow
 from appliance.plc.link import RequestBlock, ResponseBlock
 
 WordOrder = Literal["ABCD", "CDAB", "BADC", "DCBA"]
@@ -105,20 +104,3 @@ class RegisterCodec:
 
     def decode_response(self, regs: list[int] | tuple[int, ...]) -> ResponseBlock:
         return ResponseBlock(**_decode(regs, RESPONSE_LAYOUT, RESPONSE_COUNT, self.word_order))  # type: ignore[arg-type]
-
-
-def register_rows(request_base: int, response_base: int, word_order: WordOrder,
-                  unit_id: int) -> list[RegisterRow]:
-    """The effective map, one row per field, request block first."""
-    rows = []
-    for block, base, layout in (("request", request_base, REQUEST_LAYOUT),
-                                ("response", response_base, RESPONSE_LAYOUT)):
-        for name, (offset, kind) in layout.items():
-            info = FIELDS[name]
-            address = base + offset
-            location = f"{address}" if kind == "u16" else f"{address}-{address + 1}"
-            unit = f" [{info.unit}]" if info.unit else ""
-            encoding = (f"holding register, unit {unit_id}" if kind == "u16"
-                        else f"2 holding registers, {word_order}, unit {unit_id}")
-            rows.append(RegisterRow(name, block, location, info.type, encoding, info.meaning + unit))
-    return rows

@@ -32,6 +32,8 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 
 from appliance.errors import InitialisationError, OperationError
 from appliance.plc.peer_faults import Peer, PeerFaults
+from plugins.plc.modbus.codec import REQUEST_COUNT, RESPONSE_COUNT
+from plugins.plc.modbus.options import ModbusOptions
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +51,12 @@ class Block:
 
     def covers(self, address: int, count: int) -> bool:
         return self.base <= address and address + count <= self.base + self.count
+
+
+def blocks(options: ModbusOptions, *, appliance_serves: bool) -> list[Block]:
+    """The two blocks; clients may write only the block the other side owns."""
+    return [Block("request", options.request_base, REQUEST_COUNT, client_writable=appliance_serves),
+            Block("response", options.response_base, RESPONSE_COUNT, client_writable=not appliance_serves)]
 
 
 async def _other_unit(*_args: object) -> ExcCodes:

@@ -17,9 +17,9 @@ from pymodbus.exceptions import ModbusException
 from appliance.errors import InitialisationError, OperationError
 from appliance.plc.link import RequestBlock, ResponseBlock
 from appliance.plc.plc_side import PlcSide
-from plugins.plc.modbus import ModbusOptions, blocks, parse_options
-from plugins.plc.modbus_codec import REQUEST_COUNT, RESPONSE_COUNT, RegisterCodec
-from plugins.plc.modbus_server import RegisterServer
+from plugins.plc.modbus.codec import REQUEST_COUNT, RESPONSE_COUNT, RegisterCodec
+from plugins.plc.modbus.options import ModbusOptions, parse_options
+from plugins.plc.modbus.server import RegisterServer, blocks
 
 
 class ModbusPlcServer(PlcSide):
@@ -168,3 +168,11 @@ class ModbusPlcClient(PlcSide):
             await asyncio.sleep(min(wait, max(0.0, timeout_s)))
         self._last_read = loop.time()
         return await self.read_response()
+
+
+def plc_side(role: str, options: ModbusOptions | dict | None = None) -> PlcSide:
+    """The PLC's end for an appliance in ``role`` (client: a Modbus server; server: a client)."""
+    opts = parse_options(options).model_copy(update={"role": role}) if role else parse_options(options)
+    if opts.role == "client":
+        return ModbusPlcServer(opts)
+    return ModbusPlcClient(opts)
