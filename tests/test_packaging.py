@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -16,6 +17,7 @@ REPO = Path(__file__).resolve().parent.parent
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
+    shutil.rmtree(REPO / "build", ignore_errors=True)  # as scripts/build-release does: no stale modules
     # --no-build-isolation: the build uses the locked setuptools, with no registry access
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
                     "-w", str(out), str(REPO)], check=True, capture_output=True, timeout=300)
@@ -55,3 +57,14 @@ def test_the_catalogue_command_runs_from_the_unpacked_wheel(wheel, tmp_path):
     assert done.returncode == 0, done.stderr
     assert f"carrier types from {site}" in done.stdout
     assert "euro_pallet" in done.stdout
+
+
+def test_the_wheel_holds_every_module_of_the_appliance_and_its_plugins_and_no_other(wheel):
+    # a folder that package discovery missed would fail at import on a vehicle; a module that was moved
+    # (plugins/plc/modbus.py became the package plugins/plc/modbus/) must not ship in its old place as well
+    names = set(zipfile.ZipFile(wheel).namelist())
+    sources = {p.relative_to(REPO).as_posix() for top in ("appliance", "plugins") for p in (REPO / top).rglob("*.py")}
+    assert {"plugins/plc/modbus/__init__.py", "plugins/plc/modbus/client_role.py"} <= sources
+    shipped = {n for n in names if n.endswith(".py") and n.startswith(("appliance/", "plugins/"))}
+    assert shipped == sources, (f"missing from the wheel: {sorted(sources - shipped)}; "
+                                f"in the wheel but not in the source tree: {sorted(shipped - sources)}")

@@ -205,7 +205,7 @@ def _require_options_model(cls: type) -> None:
                         f"the pydantic model of its plc.options (appliance/plc/link.py), not {model!r}")
     if "role" not in model.model_fields:
         raise TypeError(f"PLC plugin {cls.__module__}.{cls.__qualname__}: its Options model "
-                        f"{model.__qualname__} needs a field role (one of {', '.join(ROLES)})")
+                        f"{model.__name__} needs a field role (one of {', '.join(ROLES)})")
 
 
 _LINK_ABSTRACT_METHODS = frozenset(PlcLink.__abstractmethods__)

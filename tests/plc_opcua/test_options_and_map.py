@@ -93,7 +93,7 @@ def test_register_rows_for_both_roles():
     by_field = {r.field: r for r in client}
     assert by_field["depth"].location == 'ns=3;s="CarrierDB"."Response"."depth"'
     assert by_field["status"].location == "ns=3;i=77" and "Detect" not in by_field
-    protocol = load_protocol("opcua")  # the plugin module follows appliance/plc/sim.py
+    protocol = load_protocol("opcua")  # OpcUaLink overrides the PlcLink defaults that do not fit it
     assert protocol.location_heading == "NodeId" and protocol.bench_target_ms(Options()) == 20.0
     assert protocol.default_role == "server"
 
