@@ -250,7 +250,9 @@ async def test_client_role_reconnects_and_answers_a_request_made_before_the_outa
         return await stub_detect(request, arrived_s)
 
     link, side = await _start("client", poll_period_ms=5)
-    exchange = PlcExchange(link, slow_detect)
+    # The detection is held over the outage on purpose; noticing the outage can take seconds on a loaded
+    # machine, so the request timeout must not be what ends the held detection.
+    exchange = PlcExchange(link, slow_detect, settings=HandshakeSettings(request_timeout_ms=10_000))
     task = asyncio.create_task(exchange.run())
     try:
         sim = PlcSimulator(side)
