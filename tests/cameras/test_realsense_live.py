@@ -56,7 +56,7 @@ def test_options_refuse_sizes_the_d455_cannot_stream_and_an_unknown_imu_mode():
     assert Options().imu == "auto" and Options(imu="off").imu == "off"
     with pytest.raises(ValidationError, match="imu"):
         Options(imu="yes")
-    with pytest.raises(ValidationError, match="extra"):  # reconnecting is the frame hub's, not an option here
+    with pytest.raises(ValidationError, match="frame hub reopens"):  # reconnecting is the hub's, not an option here
         Options(reconnect_initial_ms=500)
 
 
