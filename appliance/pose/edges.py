@@ -17,7 +17,7 @@ along the face; a robust mean over the rows is the edge, its scatter the uncerta
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,10 +37,17 @@ class EdgeFit:
     colour_rows: int     # rows whose edge came from colour (sub-pixel)
     hidden_rows: int = 0  # rows whose predicted edge lies outside the image or behind something nearer
     side_view_mm: float = 0.0  # how far beyond it the carrier's side is in view (``with_side_in_view``), mm
+    blind_rows: int = 0  # rows with (almost) no depth on the face side of the edge: no evidence either way
 
     @property
     def share(self) -> float:
         return self.rows / self.rows_searched if self.rows_searched else 0.0
+
+    @property
+    def telling_share(self) -> float:
+        """Rows that gave an edge among the rows whose depth could show one (searched, not blind)."""
+        telling = self.rows_searched - self.blind_rows
+        return self.rows / telling if telling > 0 else 0.0
 
     @property
     def hidden_share(self) -> float:
@@ -57,6 +64,9 @@ class EdgeParams:
     sigma_floor_px: float = 0.1
     max_rows: int = 40
     half_window_px: int = 4
+    # A row is blind when fewer than this many pixels on the face side of its search window have depth
+    # (a dark or shiny face the stereo matcher left empty): it can neither show the edge nor deny it.
+    blind_below_px: int = 4
 
 
 def tangent(normal_xy: np.ndarray) -> np.ndarray:
@@ -84,7 +94,7 @@ def refine_edges(
     S = int(math.ceil(p.search_mm / max(mm_per_px, 1e-6))) + p.half_window_px
     S = max(S, p.half_window_px + 2)
     U = np.rint(u_pred).astype(np.int64)[:, None] + np.arange(-S, S + 1)[None, :]
-    found, hidden, eb = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
+    found, hidden, blind, eb = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
     u_col, colour_ok = _colour_edges(frame, U, rows, right, eb, found, p)
     # the lateral coordinate of every row's depth and colour edge on the face plane, in one go
     u_both = np.concatenate([U[:, 0] + eb - 0.5, u_col])
@@ -93,8 +103,8 @@ def refine_edges(
     along = tangent(normal_xy)
     s_both = x_both * along[0] + y_both * along[1]
     n = rows.size
-    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), s_both[:n].tolist(), s_both[n:].tolist(),
-                       ((0, n_left), (n_left, n)), mm_per_px, p)
+    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), blind.tolist(), s_both[:n].tolist(),
+                       s_both[n:].tolist(), ((0, n_left), (n_left, n)), mm_per_px, p)
     return sides[0], sides[1]
 
 
@@ -130,10 +140,10 @@ def _predicted_edges(fm: FaceModel, H: list[list[float]], img_h: int, max_rows: 
 
 def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
                  normal_xy: np.ndarray, rho: float, p: EdgeParams, S: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per row: whether a depth edge was found (off the plane outside, on it inside), whether the predicted
-    edge is hidden (off the image, or something nearer there), and the boundary index into ``U``'s columns
-    (between columns eb - 1 and eb)."""
+    edge is hidden (off the image, or something nearer there), whether the row is blind (``EdgeParams.
+    blind_below_px``), and the boundary index into ``U``'s columns (between columns eb - 1 and eb)."""
     img_w = frame.depth.shape[1]
     n = rows.size
     V = np.broadcast_to(rows[:, None], U.shape)
@@ -161,8 +171,10 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     mid = slice(S - 2, S + 3)
     nearer = (z[:, mid] > 0) & (z[:, mid] < zp[:, mid] - p.on_plane_mm)
     hidden = ~in_img[:, S] | (np.count_nonzero(nearer, axis=1) >= 3)
+    has_depth = np.where(right[:, None], (in_img & (z > 0))[:, ::-1], in_img & (z > 0))
+    blind = ~found & ~hidden & (np.count_nonzero(has_depth[:, S:], axis=1) < p.blind_below_px)
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
-    return found, hidden, eb
+    return found, hidden, blind, eb
 
 
 def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray, eb: np.ndarray,
@@ -193,8 +205,8 @@ def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.n
     return U[:, 0] + jbest + 0.5 + delta, found & (g0 >= p.min_colour_step)
 
 
-def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], s_depth_l: list[float],
-               s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
+def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], blind_l: list[bool],
+               s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
                p: EdgeParams) -> list[EdgeFit]:
     """One edge per span of rows: from the colour edges where at least half the depth edges have one, else from
     the depth edges. Plain Python lists: at most max_rows values each."""
@@ -206,14 +218,16 @@ def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], 
             continue
         idx = range(lo, hi)
         n_hidden = sum(1 for i in idx if hidden_l[i] and not found_l[i])
+        n_blind = sum(1 for i in idx if blind_l[i])
         depth_rows = [i for i in idx if found_l[i]]
         if not depth_rows:
-            out.append(EdgeFit(math.nan, math.inf, 0, searched, 0, n_hidden))
+            out.append(EdgeFit(math.nan, math.inf, 0, searched, 0, n_hidden, blind_rows=n_blind))
             continue
         colour_rows = [i for i in depth_rows if colour_l[i]]
         use_colour = len(colour_rows) >= 0.5 * len(depth_rows)
         values = [s_col_l[i] for i in colour_rows] if use_colour else [s_depth_l[i] for i in depth_rows]
-        out.append(_robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden))
+        fit = _robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden)
+        out.append(replace(fit, blind_rows=n_blind))
     return out
 
 
@@ -247,8 +261,7 @@ def with_side_in_view(e: EdgeFit | None, outward: int, normal_xy: np.ndarray, rh
     if not side_mm > 0:
         return e
     bias_mm = min(side_mm, max_bias_px * mm_per_px)
-    return EdgeFit(e.s_mm, math.hypot(e.sigma_mm, 0.5 * bias_mm), e.rows, e.rows_searched, e.colour_rows,
-                   e.hidden_rows, side_mm)
+    return replace(e, sigma_mm=math.hypot(e.sigma_mm, 0.5 * bias_mm), side_view_mm=side_mm)
 
 
 def _robust_edge(s: list[float], mm_per_px: float, p: EdgeParams, searched: int, colour_rows: int,

@@ -79,21 +79,22 @@ class EdgeEvidence:
 
     @property
     def left_found(self) -> bool:
-        return edge_confirmed(self.left)
+        return edge_found_beside(self.left, self.right)
 
     @property
     def right_found(self) -> bool:
-        return edge_confirmed(self.right)
+        return edge_found_beside(self.right, self.left)
 
     @property
     def found(self) -> tuple[EdgeFit, ...]:
         """The edges found, left first."""
-        return tuple(e for e in (self.left, self.right) if edge_confirmed(e))
+        return tuple(e for e, ok in ((self.left, self.left_found), (self.right, self.right_found)) if ok)
 
     @property
     def hidden(self) -> tuple[EdgeFit | None, ...]:
         """The edges not found because they cannot be seen (outside the image, behind something nearer)."""
-        return tuple(e for e in (self.left, self.right) if not edge_confirmed(e) and edge_hidden(e))
+        return tuple(e for e, ok in ((self.left, self.left_found), (self.right, self.right_found))
+                     if not ok and edge_hidden(e))
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +153,17 @@ class Evidence:
 def edge_confirmed(e: EdgeFit | None, min_row_share: float = MIN_EDGE_ROW_SHARE) -> bool:
     """An edge found in enough of the rows searched."""
     return e is not None and e.rows >= MIN_EDGE_ROWS and e.share >= min_row_share
+
+
+def edge_found_beside(e: EdgeFit | None, other: EdgeFit | None) -> bool:
+    """An edge confirmed on its own, or, beside an ``other`` edge confirmed on its own, in enough of the rows
+    whose depth can show it (``EdgeFit.telling_share``): a dark or shiny face leaves whole rows without
+    depth, which neither show the edge nor deny it. Only as the second edge: the width between the two must
+    then match the catalogue (``face_width``, ``edge_agreement``), so a few rows never place the face alone."""
+    if edge_confirmed(e):
+        return True
+    return edge_confirmed(other) and e is not None and e.rows >= MIN_EDGE_ROWS \
+        and e.telling_share >= MIN_EDGE_ROW_SHARE
 
 
 def edge_hidden(e: EdgeFit | None) -> bool:
