@@ -235,7 +235,8 @@ def on_floor(c: Case, v: ValiditySettings) -> Failure | None:
 
 def face_top(c: Case, v: ValiditySettings) -> Failure | None:
     """With one edge hidden nothing measured the width, so the face must at least end at its top: at most
-    ``one_edge_max_above_top`` of the band above it on the face plane."""
+    ``one_edge_max_above_top`` of the band above it on the face plane. Asked only where a taller type could
+    be there: the estimator samples no band for the catalogue's tallest type (a stacked box above it)."""
     e = c.evidence
     top = e.pattern.above_top
     if len(e.edges.found) != 1 or top is None or top.seen < MIN_REGION_POINTS \

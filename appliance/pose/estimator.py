@@ -88,12 +88,21 @@ class PoseEstimator:
     def __init__(self, settings: PoseSettings | None = None) -> None:
         self.settings = settings or PoseSettings()
         self._pair_draws = np.random.default_rng(RANSAC_SEED).random((self.settings.plane_ransac_iterations, 2))
+        # Face heights of the catalogue's types (``prepare``); None: not known, any type may be taller.
+        self._face_heights: tuple[float, ...] | None = None
 
     def prepare(self, carriers: Iterable[CarrierType]) -> None:
         """Build the face models (and what the neighbour search derives from them) of these types
-        now, at start-up: on first use they cost 1-13 ms, which would land on a PLC request."""
+        now, at start-up: on first use they cost 1-13 ms, which would land on a PLC request. Their face
+        heights say for which requests a taller type is possible at all (``_pattern``)."""
+        carriers = list(carriers)
         for carrier in carriers:
             solid_levels(face_model(carrier))
+        self._face_heights = tuple(c.face.height_mm for c in carriers)
+
+    def taller_type_possible(self, fm: FaceModel) -> bool:
+        """Whether the catalogue holds a type with a taller face than ``fm``'s (True before ``prepare``)."""
+        return self._face_heights is None or any(h > fm.height_mm for h in self._face_heights)
 
     def search_window(self, expected: Pose, envelope: EnvelopeLike) -> LineWindow:
         """Where the face line of a carrier within ``pose.plane_search_envelope_factor`` placement envelopes
@@ -237,12 +246,15 @@ class PoseEstimator:
 
     def _pattern(self, frame: RGBDFrame, fm: FaceModel, pose: Pose, vehicle_from_camera: RigidTransform,
                  inlier: float) -> PatternEvidence:
-        """Depth where the pose puts the reference regions, the band above the top edge and the fork pockets."""
+        """Depth where the pose puts the reference regions, the band above the top edge and the fork pockets.
+        The band only tells a taller type's front from this one's, so it is sampled only where the catalogue
+        holds a taller type: above the tallest, it is a stacked carrier or a flush load."""
         s = self.settings
         c2v = vehicle_from_camera.inverse()
         depth = (inlier, s.min_valid_depth_mm, s.max_valid_depth_mm)
-        return PatternEvidence(tuple(region_support(frame, fm, pose, c2v, *depth)),
-                               above_top(frame, fm, pose, c2v, *depth), tuple(pocket_support(frame, fm, pose, c2v, *depth)))
+        top = above_top(frame, fm, pose, c2v, *depth) if self.taller_type_possible(fm) else None
+        return PatternEvidence(tuple(region_support(frame, fm, pose, c2v, *depth)), top,
+                               tuple(pocket_support(frame, fm, pose, c2v, *depth)))
 
 
 def _corner_evidence(fm: FaceModel, pts: np.ndarray, conf: list[float], sure_confidence: float

@@ -126,7 +126,7 @@ class PatternEvidence:
     """Depth where the pose puts the catalogue's solid parts, the band above the top edge and the fork pockets."""
 
     regions: tuple[RegionSupport, ...] = ()
-    above_top: RegionSupport | None = None
+    above_top: RegionSupport | None = None  # None: not sampled (no taller type in the catalogue)
     pockets: tuple[RegionSupport, ...] = ()
 
 

@@ -160,3 +160,24 @@ def test_a_pocket_with_depth_on_the_face_refuses(euro, traced):
     # a pocket hidden by something nearer is not judged
     hidden = replace(est.pattern, pockets=(RegionSupport("pocket_left", 3, 0, 12), pockets[1]))
     assert judge(replace(est, pattern=hidden), lm, s.request.expected, settings, Envelope()).code is ResultCode.OK
+
+
+def test_the_band_above_the_top_is_sampled_only_where_the_catalogue_holds_a_taller_type(catalogue):
+    # Above a mesh box's top a stacked box's feet lie on its face plane. No type of the catalogue is taller
+    # than a mesh box, so that band cannot be a taller carrier's front: it is not sampled for a mesh box
+    # request (face_top has nothing to judge), and still is for a pallet, or where the catalogue is unknown.
+    from scene import Placed, Scene, landmarks_of, render
+
+    from appliance.pose.estimator import PoseEstimator
+
+    box, euro = catalogue.get("gitterbox"), catalogue.get("euro_pallet")
+    at = Pose(2400.0, 0.0, 0.0)
+    scene = Scene([Placed(box, at)], seed=4)
+    frame, T = render(scene)
+    unprepared, prepared = PoseEstimator(CALIBRATED), PoseEstimator(CALIBRATED)
+    prepared.prepare(catalogue)
+    assert not prepared.taller_type_possible(face_model(box)) and prepared.taller_type_possible(face_model(euro))
+    assert unprepared.taller_type_possible(face_model(box))   # no catalogue known: any type may be taller
+    lm = Landmarks(landmarks_of(box, at, scene), np.ones(4))
+    assert prepared.estimate(frame, lm, box, T).pattern.above_top is None
+    assert unprepared.estimate(frame, lm, box, T).pattern.above_top is not None
