@@ -199,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
             "by_class": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "klass").items(), key=_cls_order)},
             "by_type": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "carrier_type").items())},
             "by_depth": {k: scoring.summarise(v) for k, v in sorted(scoring.group(ss, "bucket").items())},
+            "by_type_in_targets": scoring.by_type_in_targets(ss),
             "by_image_size": scoring.by_image_size(ss),
             "by_visibility": scoring.by_visibility(ss),
             "by_appearance": scoring.by_appearance(ss),

@@ -53,7 +53,8 @@ def _print_method(m: str, ms: dict) -> None:
         print("   ** ORACLE LANDMARKS, not the product: these figures test pose and validity in isolation **")
     print(_HEAD)
     print(_row("all", ms["all"]))
-    for section in ("by_class", "by_type", "by_depth", "by_image_size", "by_visibility", "by_appearance"):
+    for section in ("by_class", "by_type", "by_depth", "by_type_in_targets", "by_image_size", "by_visibility",
+                    "by_appearance"):
         for k, s in ms.get(section, {}).items():
             print(_row(k, s))
     lat = ms["all"]["latency_ms"]

@@ -237,6 +237,14 @@ def by_visibility(scores: list[FrameScore]) -> dict[str, dict]:
     return {k: summarise(v) for k, v in parts.items() if v}
 
 
+def by_type_in_targets(scores: list[FrameScore]) -> dict[str, dict]:
+    """Figures per carrier type on the targets' frames (0.8-3.0 m), keyed "euro_pallet 0.8-3.0 m": the
+    per-type availability target ("every carrier type"), which the all-depth ``by_type`` rows do not give."""
+    lo, hi = TARGET_DEPTH_MM
+    types = group([s for s in scores if lo <= s.ref_depth_mm <= hi], "carrier_type")
+    return {f"{k} {TARGET_SPAN}": summarise(v) for k, v in sorted(types.items())}
+
+
 def by_appearance(scores: list[FrameScore]) -> dict[str, dict]:
     """Figures on the targets' frames (0.8-3.0 m) with a target, per variant family and per look the
     dataset names ("family old_model 0.8-3.0 m"): the held-out-appearance rows (empty when it names none)."""

@@ -308,3 +308,20 @@ def test_rows_per_variant_family_and_look_of_the_targets(tmp_path, capsys):
     assert by_appearance([frame((), 1500.0)]) == {}  # a dataset that names no appearance
     parts = by_appearance([frame(("family a", "look dark"), 1500.0), frame(("family a",), 3500.0)])
     assert {k: v["frames"] for k, v in parts.items()} == {"family a 0.8-3.0 m": 1, "look dark 0.8-3.0 m": 1}
+
+
+def test_rows_per_carrier_type_of_the_targets():
+    """The per-type availability target is on the 0.8-3.0 m frames: a far frame leaves the type's target row."""
+    from appliance.domain import Pose
+    from appliance.pose.scoring import FrameScore, by_type_in_targets
+
+    def frame(carrier_type, depth, valid):
+        return FrameScore(klass="exact", carrier_type=carrier_type, bucket="", in_envelope=True, has_target=True,
+                          valid=valid, code="OK" if valid else "LOW_CONFIDENCE", ref_depth_mm=depth,
+                          error=Pose(0.0, 0.0, 0.0) if valid else None, within=(True, True, True) if valid else None)
+
+    rows = by_type_in_targets([frame("klt_6280", 1500.0, True), frame("klt_6280", 3400.0, False),
+                               frame("euro_pallet", 2900.0, False)])
+    assert list(rows) == ["euro_pallet 0.8-3.0 m", "klt_6280 0.8-3.0 m"]
+    assert rows["klt_6280 0.8-3.0 m"]["frames"] == 1 and rows["klt_6280 0.8-3.0 m"]["availability"] == 1.0
+    assert rows["euro_pallet 0.8-3.0 m"]["availability"] == 0.0
