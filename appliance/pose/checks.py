@@ -35,6 +35,9 @@ SLOPE_DOF_FACTOR = 2.0
 REGIONS_SIGMA_FACTOR = 3.0
 # A side edge not found, yet seen in this many rows, still measures a width worth comparing.
 PARTIAL_EDGE_MIN_ROWS = 3
+# The PnP and the reference regions' yaws may both lie this share of the yaw tolerance from the pose's yaw,
+# on the same side: beyond it the nearer of them alone already puts the pose out of tolerance.
+YAW_CONSENSUS_TOLERANCE_SHARE = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -315,6 +318,28 @@ def regions_agreement(c: Case, v: ValiditySettings) -> Failure | None:
     return None
 
 
+def yaw_consensus(c: Case, v: ValiditySettings) -> Failure | None:
+    """The corners' PnP yaw (no depth at all) and the reference regions' yaw do not both lie on the same side
+    of the pose's yaw, the nearer of them more than YAW_CONSENSUS_TOLERANCE_SHARE of the yaw tolerance away.
+    Either alone may differ by ``max_disagreement_deg``, its own noise: PnP's yaw sigma is degrees at a
+    distance, overstated so that a sigma test cannot see a wrong plane yaw. Both on one side is the plane's
+    error unless both are wrong the same way: the truth then lies at least as far as the nearer of them."""
+    e = c.evidence
+    if e.pnp is None or e.pnp.result is None or e.regions is None or e.regions.pose is None:
+        return None
+    d_pnp = e.pnp.result.pose.minus(e.pose).yaw_deg
+    d_regions = e.regions.pose.minus(e.pose).yaw_deg
+    if d_pnp * d_regions <= 0:
+        return None
+    nearer = min(abs(d_pnp), abs(d_regions))
+    limit = YAW_CONSENSUS_TOLERANCE_SHARE * tolerance_of(e, e.pose.depth_mm)[2]
+    if nearer <= limit:
+        return None
+    return Failure("yaw_consensus", f"landmark PnP ({d_pnp:+.2f} deg) and reference regions ({d_regions:+.2f} deg) "
+                                    f"both put the yaw more than {limit:.2f} deg (the yaw tolerance) from the pose's "
+                                    f"on the same side")
+
+
 # --- honest uncertainty: every element well inside its tolerance -----------------------------------------
 
 def _uncertainty(name: str, sd: float, t: float, unit: str, k: float, why_more: str = "") -> Failure | None:
@@ -413,7 +438,7 @@ CHECKS: tuple[Check, ...] = (
     landmark_confidence, sure_corners, landmark_geometry,
     depth_coverage, plane_inliers, occlusion, plane_residual, edges,
     face_width, face_height, on_floor, face_top, face_pattern, face_pockets,
-    pnp_agreement, regions_agreement,
+    pnp_agreement, regions_agreement, yaw_consensus,
     depth_uncertainty, offset_uncertainty, yaw_uncertainty, edge_agreement,
     second_carrier,
 )

@@ -7,7 +7,8 @@ each piece of evidence the estimator gathered must independently agree
 - the detector saw a carrier, confidently, as a sane quadrilateral;
 - the depth shows a face plane there (coverage, inliers, residual), with both side edges;
 - the face measures the catalogue's width and height in 3D and stands on the floor;
-- the independent estimates agree (plane + edges vs. landmark PnP vs. reference regions);
+- the independent estimates agree (plane + edges vs. landmark PnP vs. reference regions), and PnP and
+  regions do not both put the yaw out of tolerance on one side of the plane's;
 - the uncertainty of every pose element fits inside its tolerance several times over;
 - no second carrier beside it is as plausible an answer to the request;
 - the pose lies inside the placement envelope around the expected pose (else OUT_OF_RANGE).

@@ -251,6 +251,35 @@ def test_regions_agreement(case):
     assert _fails(checks.regions_agreement, regions(1.1 * limit)).why.startswith("reference regions differ by +")
 
 
+def _independent_yaws(case, d_pnp: float, d_regions: float) -> Case:
+    """The case with the PnP's and the reference regions' yaw this many degrees from the pose's (tight PnP sigma)."""
+    e = case.evidence
+    pnp = PnPResult(Pose(e.pose.depth_mm, e.pose.offset_mm, e.pose.yaw_deg + d_pnp), Pose(5.0, 5.0, 0.5), 0.5)
+    regions = Pose(e.pose.depth_mm, e.pose.offset_mm, e.pose.yaw_deg + d_regions)
+    return _with(case, pnp=PnPEvidence(pnp), regions=RegionsEvidence(regions, 4))
+
+
+def test_yaw_consensus(case):
+    e = case.evidence
+    tol = checks.tolerance_of(e, e.pose.depth_mm)[2] * checks.YAW_CONSENSUS_TOLERANCE_SHARE
+    # each alone within what its own agreement check allows: only the two together refuse
+    both = _independent_yaws(case, -1.3 * tol, -1.2 * tol)
+    assert 1.3 * tol < V.max_disagreement_deg
+    assert checks.pnp_agreement(both, V) is None and checks.regions_agreement(both, V) is None
+    why = _fails(checks.yaw_consensus, both).why
+    assert why == f"landmark PnP ({-1.3 * tol:+.2f} deg) and reference regions ({-1.2 * tol:+.2f} deg) both put " \
+                  f"the yaw more than {tol:.2f} deg (the yaw tolerance) from the pose's on the same side"
+    verdict = judge(both.evidence, both.landmarks, both.expected, V, Envelope())
+    assert verdict.code is ResultCode.LOW_CONFIDENCE and verdict.failed == ("yaw_consensus",)
+    # the nearer one within tolerance, or the two on either side of the pose: no consensus against it
+    assert checks.yaw_consensus(_independent_yaws(case, 2.0 * tol, 0.9 * tol), V) is None
+    assert checks.yaw_consensus(_independent_yaws(case, 2.0 * tol, -2.0 * tol), V) is None
+    # one of the two missing: nothing to agree
+    assert checks.yaw_consensus(_with(both, pnp=None), V) is None
+    assert checks.yaw_consensus(_with(both, pnp=PnPEvidence(None)), V) is None
+    assert checks.yaw_consensus(_with(both, regions=RegionsEvidence(None, 1)), V) is None
+
+
 def _sigma(case, **elements):
     """The evidence with these sigmas, all of them from the residuals (no camera part)."""
     return _with(case, sigma=replace(case.evidence.sigma, **elements), camera_sigma=None)
