@@ -377,7 +377,7 @@ def run(args: argparse.Namespace) -> int:
             if close is not None:
                 await close()
 
-    from appliance.service import UNCALIBRATED_SHARE_OF_TOLERANCE
+    from appliance.service.lifetime import UNCALIBRATED_SHARE_OF_TOLERANCE
 
     camera_sigmas = config.validity.uncertainty_sigmas * config.pose.depth_scale_sigma
     if camera_sigmas >= UNCALIBRATED_SHARE_OF_TOLERANCE:  # as the service warns at start
