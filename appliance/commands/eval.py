@@ -28,7 +28,7 @@ from appliance.errors import ApplianceError, ConfigError, PluginUnavailable
 from appliance.pipeline import Pipeline
 from appliance.pose import report, scoring
 from appliance.pose.oracle import ORACLE_LABEL, OracleLandmarkDetector, parse_oracle_spec, true_landmarks
-from appliance.pose.settings import PoseSettings, ValiditySettings
+from appliance.pose.settings import PoseSettings, ValiditySettings, camera_depth_error_share
 from appliance.pose.validity import Envelope, judge, within_envelope
 from appliance.geometry import pose_error_within_tolerance
 
@@ -126,6 +126,16 @@ def _prediction(sample: Sample, result, latency_ms: float) -> dict[str, Any]:
             "latency_ms": round(latency_ms, 4)}
 
 
+def _note_uncalibrated(pose_s: PoseSettings, val_s: ValiditySettings) -> None:
+    """Say up front when the settings are an uncalibrated camera's: every result is then refused, by design."""
+    share = camera_depth_error_share(pose_s, val_s)
+    if share is not None:
+        print(f"note: pose.depth_scale_sigma {pose_s.depth_scale_sigma:g} (the built-in value is an uncalibrated "
+              f"camera's): {share * 100:.1f} % of every distance, so no result can be VALID; give --config with the "
+              f"dataset camera's calibrated value, e.g. pose: {{depth_scale_sigma: 0.0015}} for synth "
+              f"--depth-bias-pct 0.25 (docs/commissioning.md, section 9)")
+
+
 def run(args: argparse.Namespace) -> int:
     _check_outputs(args)
     catalogue = load_catalogue(args.catalogue)
@@ -153,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
             path = args.predictions if m == methods[0] else args.predictions.with_name(
                 f"{args.predictions.stem}.{m}{args.predictions.suffix}")
             pred_files[m] = open(output_file(path, "--predictions"), "w", encoding="utf-8")
+    _note_uncalibrated(pose_s, val_s)  # after every argument was checked: a refused run prints nothing
     no_request = 0
     try:
         for i, ref in enumerate(refs):

@@ -32,6 +32,7 @@ from appliance.commands._args import positive_int
 from appliance.config import load_config
 from appliance.domain import DetectionRequest, DetectionResult, Pose
 from appliance.errors import ConfigError, DatasetError, OperationError
+from appliance.pose.settings import camera_depth_error_share
 
 # Distance bands of the report (true depth, mm), nearest first; the targets are stated from 2.5 and 1.5 m in.
 BANDS_MM = ((0.0, 1500.0), (1500.0, 2000.0), (2000.0, 2500.0), (2500.0, 3000.0), (3000.0, math.inf))
@@ -377,10 +378,8 @@ def run(args: argparse.Namespace) -> int:
             if close is not None:
                 await close()
 
-    from appliance.service.lifetime import UNCALIBRATED_SHARE_OF_TOLERANCE
-
-    camera_sigmas = config.validity.uncertainty_sigmas * config.pose.depth_scale_sigma
-    if camera_sigmas >= UNCALIBRATED_SHARE_OF_TOLERANCE:  # as the service warns at start
+    camera_sigmas = camera_depth_error_share(config.pose, config.validity)
+    if camera_sigmas is not None:  # as the service warns at start
         print(f"note: pose.depth_scale_sigma {config.pose.depth_scale_sigma:g} is an uncalibrated camera's: "
               f"{camera_sigmas * 100:.1f} % of every distance, so no result can be VALID; for recordings of a "
               f"calibrated camera pass --config with the calibration's value (synth's are within "

@@ -270,3 +270,13 @@ def changed_settings(pose: PoseSettings, validity: ValiditySettings) -> list[str
             if value != was:
                 out.append(f"{settings.section}.{name}: {value!r} (default {was!r})")
     return out
+
+
+UNCALIBRATED_SHARE_OF_DEPTH = 0.01  # the depth tolerance: 1 % of the true depth (shared/spec/dataset-format.md)
+
+
+def camera_depth_error_share(pose: PoseSettings, validity: ValiditySettings) -> float | None:
+    """The share of every distance that the camera's depth scale alone takes of the allowed uncertainty, when
+    it reaches the depth tolerance (no result can then be VALID); None for a calibrated camera."""
+    share = validity.uncertainty_sigmas * pose.depth_scale_sigma
+    return share if share >= UNCALIBRATED_SHARE_OF_DEPTH else None

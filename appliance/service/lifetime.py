@@ -39,7 +39,7 @@ from appliance.errors import InitialisationError
 from appliance.frame_hub import FrameHub
 from appliance.plc.exchange import PlcExchange
 from appliance.plc.link import PlcLink, StatusBits
-from appliance.pose.settings import changed_settings
+from appliance.pose.settings import camera_depth_error_share, changed_settings
 from appliance.service.compose import compose
 from appliance.service.health import HealthWatcher
 from appliance.service.landmark_model import LandmarkModel
@@ -56,7 +56,6 @@ log = logging.getLogger(__name__)
 
 # The depth tolerance is 1 % of the distance (shared/spec/dataset-format.md): a camera whose depth scale
 # uncertainty alone fills it can give no VALID result.
-UNCALIBRATED_SHARE_OF_TOLERANCE = 0.01
 # The GIL is handed between threads every 5 ms by default; a frame that arrives while another thread
 # (a camera decoder, the image writer) runs Python would wait up to that long for the pipeline thread.
 GIL_SWITCH_INTERVAL_S = 0.001
@@ -205,8 +204,8 @@ class Service:
         pose, validity = self.config.pose, self.config.validity
         for line in changed_settings(pose, validity):
             log.info("setting differs from its default: %s", line)
-        camera_sigmas = validity.uncertainty_sigmas * pose.depth_scale_sigma
-        if camera_sigmas >= UNCALIBRATED_SHARE_OF_TOLERANCE:
+        camera_sigmas = camera_depth_error_share(pose, validity)
+        if camera_sigmas is not None:
             log.warning("the camera's depth scale is not calibrated (pose.depth_scale_sigma %g): %g sigmas of it "
                         "are %.1f %% of every distance, beyond the default 1 %% depth tolerance, so no result can be VALID; "
                         "calibrate it (docs/calibration.md) and paste the snippet", pose.depth_scale_sigma,

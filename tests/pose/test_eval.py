@@ -325,3 +325,15 @@ def test_rows_per_carrier_type_of_the_targets():
     assert list(rows) == ["euro_pallet 0.8-3.0 m", "klt_6280 0.8-3.0 m"]
     assert rows["klt_6280 0.8-3.0 m"]["frames"] == 1 and rows["klt_6280 0.8-3.0 m"]["availability"] == 1.0
     assert rows["euro_pallet 0.8-3.0 m"]["availability"] == 0.0
+
+
+def test_eval_says_up_front_when_the_settings_are_an_uncalibrated_camera(tmp_path, capsys, catalogue):
+    ds = tmp_path / "ds"
+    assert generate(ds, 2, seed=7, split="test", resolution=(640, 480), catalogue=catalogue) == 2
+    assert main(["eval", str(ds), "--detector", "oracle:0.5", "--method", "ours"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith("note: pose.depth_scale_sigma 0.01 ") and "no result can be VALID" in first
+    calibrated = tmp_path / "cal.yaml"
+    calibrated.write_text("pose: {depth_scale_sigma: 0.0015}\n")
+    assert main(["eval", str(ds), "--detector", "oracle:0.5", "--method", "ours", "--config", str(calibrated)]) == 0
+    assert "no result can be VALID" not in capsys.readouterr().out
