@@ -1,3 +1,3 @@
 """carrier-appliance: pose of a roughly placed load carrier for an AGV's PLC."""
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"

@@ -3,10 +3,10 @@
 The Debian package (packaging/, ``scripts/build-release``) lays releases out as::
 
     /opt/carrier-appliance/
-        .venv -> releases/0.2.0/venv     the unit's ExecStart runs .venv/bin/carrier-appliance
-        releases/0.2.0/venv/             built offline from the package's wheels by postinst
+        .venv -> releases/0.3.0/venv     the unit's ExecStart runs .venv/bin/carrier-appliance
+        releases/0.3.0/venv/             built offline from the package's wheels by postinst
                                          (venv/.complete once the build finished)
-        releases/0.2.0/etc/              /etc/carrier-appliance as it was when 0.2.0 was left
+        releases/0.3.0/etc/              /etc/carrier-appliance as it was when 0.3.0 was left
         releases/history                 one version per line, the newest activation last
 
 A release is left (upgraded from or rolled back from) with a copy of the
