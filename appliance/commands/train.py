@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-minutes", type=positive_number, help="stop after the epoch that passes this much training time")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--cache-dir", type=Path, help="where cropped samples are cached (default OUT/cache)")
+    p.add_argument("--init-from", type=Path, metavar="MODEL",
+                   help="start from this ONNX model's weights (e.g. the shipped landmarks.onnx) instead of random "
+                        "ones, batch normalisation frozen; the network and input spec are the model's")
     p.add_argument("--ship", action="store_true", help="copy the exported model and sidecar to appliance/data/models/")
     ft = p.add_argument_group("fine-tuning on site frames (docs/site-training.md)")
     ft.add_argument("--finetune", metavar="SITE_DATASET[:SPLIT]",
@@ -141,6 +144,14 @@ def run(args: argparse.Namespace) -> int:
             log.info("generated %s in %.0f s", split, time.monotonic() - t0)
         train_sets = [(str(data), "train")]
         val_sets = val_sets or [(str(data), "val")]
+    if args.init_from is not None:
+        if args.finetune is not None:
+            raise ApplianceError("train: --finetune starts from --base-model; --init-from is for training on DATASET")
+        if args.head != "heatmap" or args.no_colour or args.no_depth or args.channels != 12:
+            raise ApplianceError("train --init-from: the network is the model's; --head, --no-colour, --no-depth "
+                                 "and --channels do not apply")
+        if not args.init_from.is_file():
+            raise ApplianceError(f"train --init-from {args.init_from}: model not found")
     if args.finetune is not None:
         return _finetune(args, catalogue, train_sets, provenance)
     if not train_sets:
@@ -157,7 +168,8 @@ def run(args: argparse.Namespace) -> int:
                       epochs=args.epochs or 20, batch_size=args.batch_size, lr=args.lr or 2e-3, variants=args.variants,
                       limit=args.limit, val_limit=args.val_limit, seed=args.seed, threads=args.threads,
                       max_minutes=args.max_minutes, resume=args.resume,
-                      cache_dir=str(args.cache_dir) if args.cache_dir else None, provenance=provenance)
+                      cache_dir=str(args.cache_dir) if args.cache_dir else None,
+                      init_model=str(args.init_from) if args.init_from else None, provenance=provenance)
     result = train(cfg, catalogue)
     t = result["training"]
     print(f"model: {result['onnx']} (sha256 {result['sha256']})")

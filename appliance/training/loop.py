@@ -24,6 +24,7 @@ from appliance.landmarks.preprocessing import InputSpec
 from appliance.training.data import KIND_REQUEST, KIND_RESAMPLED, KIND_TIGHT, Batches, CropCache, build_cache
 from appliance.training.export import check_equivalence, export_onnx
 from appliance.training.network import LandmarkNet
+from appliance.training.onnx_weights import freeze_batch_norm, model_from_onnx
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,7 @@ class TrainConfig:
     max_minutes: float | None = None      # stop after the epoch that passes this, then export
     resume: bool = False
     cache_dir: str | None = None
+    init_model: str | None = None         # start from this ONNX model's weights and input spec (None: random)
     spec: dict[str, Any] = field(default_factory=lambda: InputSpec().to_dict())
     provenance: dict[str, Any] = field(default_factory=dict)  # e.g. generator version, seeds, frame counts
 
@@ -165,7 +167,15 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
     t_start = time.monotonic()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    spec = InputSpec.from_dict(cfg.spec)
+    base = None
+    if cfg.init_model:
+        # the ONNX holds batch normalisation folded into the convolutions (onnx_weights): its statistics
+        # stay frozen, so the first step starts from exactly the model that was shipped
+        model, base = model_from_onnx(cfg.init_model)
+        spec = base.spec
+    else:
+        spec = InputSpec.from_dict(cfg.spec)
+        model = LandmarkNet(cfg.head, spec.width, spec.height, cfg.use_colour, cfg.use_depth, cfg.channels)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else out / "cache"
@@ -176,7 +186,6 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
                             f"validation ({len(val_cache)} crops) data")
     log.info("training on %d frames (%d crops), validating on %d crops", train_cache.frames, len(train_cache),
              len(val_cache))
-    model = LandmarkNet(cfg.head, spec.width, spec.height, cfg.use_colour, cfg.use_depth, cfg.channels)
     model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps_per_epoch = math.ceil(train_cache.frames / cfg.batch_size)
@@ -198,8 +207,10 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
         log.info("resumed from %s after epoch %d", ckpt_path, start_epoch)
     progress = _Progress()
     t_run = time.monotonic()
-    model.train()
     for epoch in range(start_epoch, cfg.epochs):
+        model.train()
+        if base is not None:
+            freeze_batch_norm(model)
         rng = np.random.default_rng([cfg.seed, epoch])
         batches = Batches(train_cache, spec, cfg.batch_size, True, rng)
         total, seen, t_ep = 0.0, 0, time.monotonic()
@@ -253,6 +264,7 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
         "total_s_including_cropping": round(time.monotonic() - t_start, 1),
         "threads": cfg.threads, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
         "equivalence": equivalence, "config": {k: v for k, v in asdict(cfg).items() if k not in ("spec", "provenance")},
+        **({"initialised_from": {"model": str(cfg.init_model), "sha256": base.sha256}} if base is not None else {}),
         **cfg.provenance,
     }
     info = write_sidecar(onnx_path, spec, model.config, training)

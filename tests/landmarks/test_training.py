@@ -108,3 +108,35 @@ def test_train_refuses_contradictions_and_bad_folders_before_any_work(tmp_path, 
     assert f"--out {a_file}: exists and is not a folder" in capsys.readouterr().err
     assert main(["train", str(a_file), "--out", str(tmp_path / "o")]) == 2
     assert f"dataset folder {a_file} is not a folder" in capsys.readouterr().err
+
+
+def test_init_from_starts_at_the_given_model_with_batch_norm_frozen(tiny_model, catalogue, tmp_path):
+    from appliance.training.export import check_equivalence
+    from appliance.training.onnx_weights import model_from_onnx
+
+    result, out = tiny_model
+    base = Path(result["onnx"])
+    data = str(out / "data")
+    # a learning rate too small to move any weight: what comes out is the start, and batch
+    # statistics of training mode would have changed it (running mean and variance)
+    cfg = TrainConfig(train=[(data, "train")], val=[(data, "val")], out_dir=str(tmp_path / "init"), seed=78,
+                      epochs=1, batch_size=8, variants=2, threads=2, lr=1e-12, init_model=str(base))
+    trained = train(cfg, catalogue)
+    info = read_model_info(trained["onnx"])
+    assert info.training["initialised_from"] == {"model": str(base), "sha256": result["sha256"]}
+    assert info.network == read_model_info(base).network  # the base's 8 channels, not the config's 12
+    model, _ = model_from_onnx(trained["onnx"])
+    rng = np.random.default_rng(3)
+    inputs = (rng.standard_normal((3, 3, 128, 128)).astype(np.float32),
+              rng.standard_normal((3, 2, 128, 128)).astype(np.float32), rng.uniform(0, 1, (3, 2)).astype(np.float32))
+    assert check_equivalence(model, base, *inputs)["max_point_diff_px"] <= 1e-3
+
+
+def test_init_from_refuses_a_missing_model_and_network_options(tmp_path, capsys):
+    from appliance.cli import main
+
+    assert main(["train", str(tmp_path), "--init-from", str(tmp_path / "none.onnx"), "--out", str(tmp_path / "o")]) == 2
+    assert f"--init-from {tmp_path / 'none.onnx'}: model not found" in capsys.readouterr().err
+    assert main(["train", str(tmp_path), "--init-from", str(tmp_path), "--channels", "8",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "the network is the model's" in capsys.readouterr().err
