@@ -107,7 +107,8 @@ def _dataset_provenance(train_sets: list[tuple[str, str]], val_sets: list[tuple[
         entry = read_provenance(Path(root)).get("splits", {}).get(split)
         if not isinstance(entry, dict):
             continue
-        out[f"generated_{key}"] = {k: entry[k] for k in ("frames", "seed", "types", "seconds") if k in entry}
+        out[f"generated_{key}"] = {k: entry[k] for k in ("frames", "seed", "types", "scene_options", "seconds")
+                                   if k in entry}
         if key == "train" and isinstance(entry.get("generator"), dict):
             out["generator"] = entry["generator"]
     return out

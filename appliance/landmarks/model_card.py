@@ -35,7 +35,11 @@ def _model_section(name: str, m: dict, result: dict) -> list[str]:
         lines.append(f"- trained on {t.get('frames')} frames ({t.get('crops')} cached crops) of {sets}; validation {vals}")
         if gen_train:
             lines.append(f"- generated for training: {gen_train.get('frames')} frames, seed {gen_train.get('seed')}, "
-                         f"types {', '.join(gen_train.get('types', []))}")
+                         f"types {', '.join(gen_train.get('types', []))}"
+                         + (f", world {gen_train['scene_options']}" if gen_train.get("scene_options") else ""))
+        if t.get("initialised_from"):
+            start = t["initialised_from"]
+            lines.append(f"- initialised from `{start['model']}` (sha256 `{start['sha256']}`), not from random weights")
         if gen:
             lines.append(f"- generator: {gen}")
         lines.append(f"- training: {t.get('epochs_run')} epochs (best {t.get('best_epoch')}), "
