@@ -125,7 +125,7 @@ class RequestPath:
                 return fused.result, frame, fused.raw_pose
             trace = await self.worker.call(self.worker.pipeline.process_traced, frame, request, vfc, hint)
             if self.standing is not None and not request.continuous:  # pipeline.frames_per_request
-                return await self._fuse_standing(request, frame, trace.result, trace.raw_pose, vfc)
+                return await self._fuse_standing(request, frame, trace, vfc)
             return trace.result, frame, trace.raw_pose
         except Exception as exc:  # the pipeline should answer, not raise; if it does, this request gets it
             log.debug("pipeline raised", exc_info=True)
@@ -151,9 +151,11 @@ class RequestPath:
 
         return StandingFusion(self.config.tracking, self.catalogue, self.config.envelope, frames)
 
-    async def _fuse_standing(self, request: DetectionRequest, frame: RGBDFrame, result: DetectionResult,
-                             raw_pose: Pose | None, vfc: RigidTransform) -> tuple[DetectionResult, RGBDFrame, Any]:
+    async def _fuse_standing(self, request: DetectionRequest, frame: RGBDFrame, trace: Any,
+                             vfc: RigidTransform) -> tuple[DetectionResult, RGBDFrame, Any]:
         """A single request's next frames fused with its first while they show the vehicle standing still."""
+        from appliance.tracking.path import trace_tails
+
         timeout_s = self.config.timeouts.camera_frame_timeout_ms / 1000.0
 
         async def next_frame(prev: RGBDFrame) -> RGBDFrame | None:
@@ -162,13 +164,14 @@ class RequestPath:
             except (OperationTimeout, OperationError):
                 return None  # answer from the frames on hand
 
-        async def process(f: RGBDFrame, hint: Any) -> tuple[DetectionResult, Any]:
+        async def process(f: RGBDFrame, hint: Any) -> tuple[DetectionResult, Any, Any]:
             pipeline = self.worker.pipeline
-            trace = await self.worker.call(pipeline.process_traced, f, request, f.vehicle_from_camera or vfc,
-                                           hint if pipeline.uses_hint else None)
-            return trace.result, trace.raw_pose
+            t = await self.worker.call(pipeline.process_traced, f, request, f.vehicle_from_camera or vfc,
+                                       hint if pipeline.uses_hint else None)
+            return t.result, t.raw_pose, trace_tails(pipeline, t)
 
-        answer = await self.standing.answer(request, frame, result, raw_pose, next_frame, process)
+        answer = await self.standing.answer(request, frame, trace.result, trace.raw_pose, next_frame, process,
+                                            trace_tails(self.worker.pipeline, trace))
         return answer.result, answer.frame, answer.raw_pose
 
     def _hint(self, request: DetectionRequest, arrived_s: float) -> tuple[Any, asyncio.Future | None]:

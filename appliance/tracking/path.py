@@ -29,6 +29,12 @@ def tail_factors(evidence: Any, sigmas: float) -> Pose | None:
     return Pose(plane_multiplier(fit, sigmas) / sigmas, 1.0, yaw_multiplier(fit, sigmas) / sigmas)
 
 
+def trace_tails(pipeline: Any, trace: Any) -> Pose | None:
+    """``tail_factors`` of a traced pipeline run, with the pipeline's own validity settings (None without)."""
+    validity = getattr(pipeline, "validity", None)
+    return tail_factors(trace.estimate, validity.uncertainty_sigmas) if validity is not None else None
+
+
 class ContinuousPath:
     def __init__(self, pipeline: Any, tracker: ApproachTracker) -> None:
         self.pipeline = pipeline
@@ -42,8 +48,7 @@ class ContinuousPath:
         start_cpu = time.thread_time_ns()
         trace = self.pipeline.process_traced(frame, request, vehicle_from_camera, hint)
         t0, c0 = time.perf_counter(), time.thread_time_ns()
-        validity = getattr(self.pipeline, "validity", None)
-        tails = tail_factors(trace.estimate, validity.uncertainty_sigmas) if validity is not None else None
+        tails = trace_tails(self.pipeline, trace)
         fused = self.tracker.update(request, frame.timestamp_s, trace.result, trace.raw_pose, tails)
         end_cpu = time.thread_time_ns()
         self.last_cpu_ms = (end_cpu - c0) / 1e6  # without the waits of a loaded machine

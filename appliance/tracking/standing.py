@@ -22,8 +22,9 @@ from appliance.tracking.tracker import ApproachTracker, Fused
 # A vehicle that does not move at all: any motion of the carrier in its frame fails the gate.
 STANDING = MotionNoise(accel_mm_s2=1e-3, yaw_accel_rad_s2=1e-6, speed_mm_s=1e-3, yaw_rate_rad_s=1e-6)
 
-# (frame, hint) -> (the frame's own result, the pose it computed): the pipeline, traced.
-Process = Callable[[RGBDFrame, Any], Awaitable[tuple[DetectionResult, Pose | None]]]
+# (frame, hint) -> (the frame's own result, the pose it computed, its checks' tail factors: see
+# appliance.tracking.path.tail_factors): the pipeline, traced.
+Process = Callable[[RGBDFrame, Any], Awaitable[tuple[DetectionResult, Pose | None, Pose | None]]]
 # previous frame -> the next frame captured after it, or None when none came in time.
 NextFrame = Callable[[RGBDFrame], Awaitable[RGBDFrame | None]]
 
@@ -44,10 +45,12 @@ class StandingFusion:
         self.tracker = ApproachTracker(settings, catalogue, envelope, motion=STANDING)
 
     async def answer(self, request: DetectionRequest, frame: RGBDFrame, result: DetectionResult,
-                     raw_pose: Pose | None, next_frame: NextFrame, process: Process) -> StandingAnswer:
-        """Fuse ``frame`` (already processed: ``result``, ``raw_pose``) and the next frames of this request."""
+                     raw_pose: Pose | None, next_frame: NextFrame, process: Process,
+                     tails: Pose | None = None) -> StandingAnswer:
+        """Fuse ``frame`` (already processed: ``result``, ``raw_pose``, ``tails``) and the next frames of this
+        request; each frame is weighed as widely as its own checks judge it, as in the continuous path."""
         self.tracker.end()
-        fused = self.tracker.update(request, frame.timestamp_s, result, raw_pose)
+        fused = self.tracker.update(request, frame.timestamp_s, result, raw_pose, tails)
         seen = 1
         while seen < self.frames:
             nxt = await next_frame(frame)
@@ -55,9 +58,9 @@ class StandingFusion:
                 break
             hint = result.landmarks.points if result.landmarks is not None else None
             frame = nxt
-            result, raw_pose = await process(frame, hint)
+            result, raw_pose, tails = await process(frame, hint)
             seen += 1
-            fused = self.tracker.update(request, frame.timestamp_s, result, raw_pose)
+            fused = self.tracker.update(request, frame.timestamp_s, result, raw_pose, tails)
             if _moved(fused):
                 return StandingAnswer(result, frame, raw_pose, seen, True, False)
         return StandingAnswer(fused.result, frame, raw_pose, seen, False, fused.fused_valid)

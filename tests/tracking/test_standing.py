@@ -25,6 +25,7 @@ class _Camera:
     def __init__(self, truth, sigma: Pose, seed: int = 0) -> None:
         self.truth, self.sigma, self.rng = truth, sigma, np.random.default_rng(seed)
         self.processed: list[int] = []
+        self.tails: Pose | None = None  # how much wider than one sigma each frame's own checks take it
 
     def observe(self, k: int) -> tuple[DetectionResult, Pose]:
         t, s = self.truth(k), self.sigma
@@ -35,9 +36,9 @@ class _Camera:
     async def next_frame(self, prev: RGBDFrame) -> RGBDFrame:
         return _frame(prev.frame_number + 1)
 
-    async def process(self, frame: RGBDFrame, hint) -> tuple[DetectionResult, Pose]:
+    async def process(self, frame: RGBDFrame, hint) -> tuple[DetectionResult, Pose, Pose | None]:
         self.processed.append(frame.frame_number)
-        return self.observe(frame.frame_number)
+        return (*self.observe(frame.frame_number), self.tails)
 
 
 @pytest.fixture(scope="module")
@@ -81,3 +82,17 @@ async def test_no_next_frame_answers_from_the_frames_on_hand(fusion_for):
     first, raw = camera.observe(0)
     answer = await make(3).answer(DetectionRequest(code, truth, 3), _frame(0), first, raw, none, camera.process)
     assert answer.frames == 1 and answer.result is first and camera.processed == []
+
+
+async def test_frames_are_fused_as_widely_as_their_own_checks_judge_them(fusion_for):
+    # The standing fusion, like the continuous path, weighs a frame with its Student-t widened sigma: frames
+    # whose own checks widen the yaw threefold cannot fuse into the valid answer that unwidened ones give.
+    make, code = fusion_for
+    truth = Pose(2600.0, 30.0, 2.0)
+    request = DetectionRequest(code, truth, 4)
+    for tails, valid in ((None, True), (Pose(1.0, 1.0, 3.0), False)):
+        camera = _Camera(lambda k: truth, Pose(2.0, 3.0, 0.5))
+        camera.tails = tails
+        first, raw = camera.observe(0)
+        answer = await make(5).answer(request, _frame(0), first, raw, camera.next_frame, camera.process, tails)
+        assert answer.frames == 5 and answer.fused_valid is valid and answer.result.valid is valid
