@@ -60,6 +60,16 @@ class CameraSource(abc.ABC):
         """True while frames are arriving (READY depends on it)."""
         return True
 
+    @property
+    def pid(self) -> int | None:
+        """The process the camera runs in when that is not this one (bench counts its CPU time); else None."""
+        return None
+
+    def ground_truth_for(self, frame_number: int) -> Any:
+        """The ground truth a source that knows it (synthetic, dataset, rendered recording) holds for that
+        frame (``appliance.recording.FrameGroundTruth``); None for a live camera."""
+        return None
+
     @abc.abstractmethod
     def _grab(self, timeout_s: float) -> RGBDFrame:
         """Block until the next frame; its ``timestamp_s`` is ``time.monotonic()`` of capture completion."""

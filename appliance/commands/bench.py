@@ -179,7 +179,7 @@ class Sample:
 
     @staticmethod
     def take(service, t0: float) -> Sample:
-        pid = getattr(service.camera, "pid", None)
+        pid = service.camera.pid
         return Sample(time.monotonic() - t0, _rss_mb(), _fds(), _rss_mb(pid) if pid else math.nan,
                       _fds(pid) if pid else -1)
 
@@ -213,8 +213,7 @@ def _expected(service, camera, *, true_pose: bool = False) -> tuple[int, Pose]:
     """The request of the frame on screen (the recording's ground truth: a rough, perturbed expected pose),
     or with ``true_pose`` the carrier's true pose in that frame."""
     frame = service.hub.latest
-    gt = camera.ground_truth_for(frame.frame_number) if frame is not None and hasattr(camera, "ground_truth_for") \
-        else None
+    gt = camera.ground_truth_for(frame.frame_number) if frame is not None else None
     if gt is not None and gt.request is not None:
         carrier = service.catalogue.by_name(gt.request.carrier_type)
         pose = gt.true_pose() if true_pose else gt.request.expected
@@ -238,7 +237,7 @@ async def _single(args, service, side, obs: Observed) -> int:
     rows = []
     heartbeat = 0
     started = time.monotonic()
-    cpu0 = (_cpu_s(), _cpu_s(getattr(service.camera, "pid", None) or "self"))
+    cpu0 = (_cpu_s(), _cpu_s(service.camera.pid or "self"))
     samples = [Sample.take(service, started)]
     for i in range(args.requests):
         if i and i % SAMPLE_EVERY_REQUESTS == 0:
@@ -304,7 +303,7 @@ async def _single(args, service, side, obs: Observed) -> int:
 
 
 def _print_resources(service, samples: list[Sample], cpu0: tuple[float, float], wall_s: float) -> None:
-    pid = getattr(service.camera, "pid", None)
+    pid = service.camera.pid
     own = _cpu_s() - cpu0[0]
     line = f"  CPU: appliance {100.0 * own / wall_s:.1f} %"
     if pid:
@@ -341,7 +340,7 @@ async def _continuous(args, service, side, obs: Observed) -> int:
           "p50/p99/max: frame captured -> result)")
     ticks_prev = ticks0 = _cpu_ticks()
     t_start = time.monotonic()
-    cpu0 = (_cpu_s(), _cpu_s(getattr(service.camera, "pid", None) or "self"))
+    cpu0 = (_cpu_s(), _cpu_s(service.camera.pid or "self"))
     samples: list[Sample] = []
     frames0 = service.hub.frames
     windows = []
@@ -417,7 +416,7 @@ def _print_keep_up(service, results: int, frames: int, wall_s: float, cpu0: tupl
     period_ms = 1000.0 / BENCH_FPS
     share = results / max(frames, 1)
     own_ms = 1000.0 * (_cpu_s() - cpu0[0]) / max(results, 1)
-    pid = getattr(service.camera, "pid", None)
+    pid = service.camera.pid
     camera_ms = 1000.0 * (_cpu_s(pid) - cpu0[1]) / max(frames, 1) if pid else math.nan
     print(f"keep-up at {BENCH_FPS} fps: {results} results for {frames} camera frames ({frames / wall_s:.1f} frames/s "
           f"delivered), {max(frames - results, 0)} skipped, {100.0 * share:.1f} % answered: "
@@ -447,13 +446,13 @@ async def _bench(args: argparse.Namespace) -> int:
         extra["camera"] = registry.load("cameras", config.camera.plugin)(config.camera.options)
     async with loopback_appliance(config, observer=obs, **extra) as (service, side):
         opts = service.link.options  # moved to the loopback port
-        info = getattr(service.pipeline.detector, "info", None)
+        sha256 = service.pipeline.model_sha256()
         print(f"carrier-appliance bench: model {config.detector.model_path}"
-              f"{f' ({info.sha256[:12]})' if info is not None and getattr(info, 'sha256', None) else ''}\n"
+              f"{f' ({sha256[:12]})' if sha256 else ''}\n"
               f"  camera realsense-playback {config.camera.options.path.name} ({BENCH_FPS} fps, looping, "
               f"{'in this process' if args.camera_in_process else 'in a camera process'}), "
-              f"PLC {config.plc.plugin} {getattr(opts, 'role', '')} at {plc_address(service)}"
-              f"{f', poll {opts.poll_period_ms:g} ms' if getattr(opts, 'role', '') == 'client' else ''}\n"
+              f"PLC {config.plc.plugin} {opts.role} at {plc_address(service)}"
+              f"{f', poll {opts.poll_period_ms:g} ms' if opts.role == 'client' else ''}\n"
               f"  machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
         if args.continuous:
             return await _continuous(args, service, side, obs)
