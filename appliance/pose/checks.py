@@ -12,11 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
 from appliance.domain import Landmarks, Pose
-from appliance.pose.evidence import EdgeEvidence, Evidence
+from appliance.pose.evidence import EdgeEvidence, Evidence, PlaneEvidence
 from appliance.pose.face import quad_area
 from appliance.pose.pattern import RegionSupport
 from appliance.pose.plane import LineFit
@@ -28,8 +29,10 @@ PLANE_RESIDUAL_SIGMAS = 2.5
 # (of the 15 it samples): fewer is no evidence either way.
 MIN_REGION_POINTS = 5
 # The yaw check's Student-t tails use this many times the plane slope's effective degrees of freedom,
-# minus one: matches the measured 95 % quantiles of |yaw error| / uncertainty (0 would use the clusters only).
-SLOPE_DOF_FACTOR = 2.0
+# minus one (0 would use the clusters only): the degrees of freedom its sigma estimate shows, measured from
+# how much it scatters between consecutive frames of one approach (0.8-0.9 times the effective number;
+# docs/notes/validity-robustness.md). Twice it matched the 95 % quantiles but left 3-5 sigma low draws valid.
+SLOPE_DOF_FACTOR = 1.0
 # The reference regions carry no covariance of their own: they may differ by this many times the
 # disagreement limit of the fused pose's sigma.
 REGIONS_SIGMA_FACTOR = 3.0
@@ -96,6 +99,25 @@ def yaw_multiplier(fit: LineFit | None, sigmas: float, slope_dof_factor: float =
     if slope_dof_factor > 0 and fit is not None and fit.slope_dof > 0:
         return max(u_plane, student_t_multiplier(sigmas, slope_dof_factor * fit.slope_dof - 1))
     return u_plane
+
+
+# Below this share of inliers the truncation widening stops growing: a plane so cut off fails plane_inliers.
+MIN_TRUNCATED_SHARE = 0.05
+_NORMAL = NormalDist()
+
+
+def inlier_band_widening(plane: PlaneEvidence | None) -> float:
+    """How much wider than the plane's residuals say its sigmas are when only ``visible_inlier_share`` of the
+    visible face lies in the inlier band: the fit saw the central slice of the noise, whose variance is the
+    truncated normal's, 1 - 2 c phi(c) / share of the whole for a band of c sigmas (share = 2 Phi(c) - 1).
+    A face noisier than the noise model (harsh light) loses a third of its points to the band and its sigma
+    to it: 1.51 at 80 %, 1.27 at 90 %, 1 with every visible point an inlier."""
+    share = plane.visible_inlier_share if plane is not None else 1.0
+    if not share < 1.0:
+        return 1.0
+    share = max(share, MIN_TRUNCATED_SHARE)
+    c = _NORMAL.inv_cdf(0.5 + share / 2.0)
+    return 1.0 / math.sqrt(1.0 - 2.0 * c * _NORMAL.pdf(c) / share)
 
 
 def _width_tolerance(e: Evidence, v: ValiditySettings) -> float:
@@ -371,13 +393,23 @@ def _widened(e: Evidence, element: str, k_residual: float, k: float) -> float:
     return math.hypot(k_residual * getattr(without_camera(e), element), k * cam) / total
 
 
+def _cut_off(e: Evidence, widening: float) -> str:
+    """Why the residuals' part counts wider: the inlier band cut the face's noise off."""
+    if not widening > 1.0:
+        return ""
+    return (f" (the residuals' part x {widening:.2f}: {e.plane.visible_inlier_share:.0%} of the visible face in the "
+            f"inlier band)")
+
+
 def depth_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
     """``uncertainty_sigmas`` depth sigmas fit in the depth tolerance; the residuals' part Student-t widened
-    (``plane_multiplier``), the camera's systematic part not (``_widened``)."""
+    (``plane_multiplier``) and widened for the noise the inlier band cut off (``inlier_band_widening``), the
+    camera's systematic part not (``_widened``)."""
     e = c.evidence
-    k = _widened(e, "depth_mm", plane_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
+    band = inlier_band_widening(e.plane)
+    k = _widened(e, "depth_mm", band * plane_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
                  v.uncertainty_sigmas)
-    return _uncertainty("depth", e.sigma.depth_mm, tolerance_of(e, e.pose.depth_mm)[0], "mm", k)
+    return _uncertainty("depth", e.sigma.depth_mm, tolerance_of(e, e.pose.depth_mm)[0], "mm", k, _cut_off(e, band))
 
 
 def offset_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
@@ -389,11 +421,13 @@ def offset_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
 
 def yaw_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
     """``uncertainty_sigmas`` yaw sigmas fit in the yaw tolerance; the residuals' part Student-t widened
-    (``yaw_multiplier``), the camera's systematic part not."""
+    (``yaw_multiplier``) and for the noise the inlier band cut off (``inlier_band_widening``), the camera's
+    systematic part not."""
     e = c.evidence
-    k = _widened(e, "yaw_deg", yaw_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
+    band = inlier_band_widening(e.plane)
+    k = _widened(e, "yaw_deg", band * yaw_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
                  v.uncertainty_sigmas)
-    return _uncertainty("yaw", e.sigma.yaw_deg, tolerance_of(e, e.pose.depth_mm)[2], "deg", k)
+    return _uncertainty("yaw", e.sigma.yaw_deg, tolerance_of(e, e.pose.depth_mm)[2], "deg", k, _cut_off(e, band))
 
 
 def edge_agreement(c: Case, v: ValiditySettings) -> Failure | None:

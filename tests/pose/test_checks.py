@@ -342,6 +342,65 @@ def test_yaw_uncertainty(case):
     assert checks.yaw_uncertainty(_sigma(case, yaw_deg=1.05 * tol / k), ValiditySettings(uncertainty_sigmas=2.0)) is None
 
 
+def _plane(case, **changes):
+    """The evidence with its plane evidence (``fit`` changes go to the line fit) changed."""
+    plane = case.evidence.plane
+    fit = replace(plane.fit, **{k: v for k, v in changes.items() if k in ("n_clusters", "slope_dof")})
+    rest = {k: v for k, v in changes.items() if k not in ("n_clusters", "slope_dof")}
+    return _with(case, plane=replace(plane, fit=fit, **rest))
+
+
+def _case_plane_stub():
+    """Plane evidence of a frame with every visible point an inlier."""
+    from appliance.pose.evidence import PlaneEvidence
+    from appliance.pose.plane import LineFit
+    fit = LineFit(1600.0, 0.0, 0.0, 0.0, 1.0, 1e-6, 3.0, 1000, 1000, np.ones(1000, dtype=bool), 40, 20.0)
+    return PlaneEvidence(fit, 5.0, 1.0, 1000, 0.0, 1.0)
+
+
+def test_inlier_band_widening_is_the_truncated_normals():
+    """A normal cut to its central 80 % keeps 0.4377 of its variance (c = 1.2816, phi(c) = 0.17550)."""
+    plane = replace(_case_plane_stub(), visible_inlier_share=0.8)
+    assert checks.inlier_band_widening(plane) == pytest.approx(1.0 / math.sqrt(1.0 - 2 * 1.28155 * 0.17550 / 0.8),
+                                                               rel=1e-4)
+    assert checks.inlier_band_widening(replace(plane, visible_inlier_share=1.0)) == 1.0
+    assert checks.inlier_band_widening(None) == 1.0
+    shares = (0.99, 0.95, 0.9, 0.8, 0.6, 0.01, 0.0)
+    widths = [checks.inlier_band_widening(replace(plane, visible_inlier_share=x)) for x in shares]
+    assert widths == sorted(widths) and widths[0] > 1.0 and math.isfinite(widths[-1])
+
+
+@pytest.mark.parametrize("check, element, unit_index", [
+    (checks.yaw_uncertainty, "yaw_deg", 2), (checks.depth_uncertainty, "depth_mm", 0)])
+def test_uncertainty_widens_for_the_noise_the_inlier_band_cut_off(case, check, element, unit_index):
+    """set-D approach 039 frame 39 (KLT in harsh light, 1.61 m): 80 % of the visible face in the inlier band,
+    residual RMS 1.6 times the noise model, yaw 1.01 deg off at a claimed sigma of 0.19 deg. The residuals
+    of a band-cut sample understate the noise: what passes with every point an inlier fails at 80 %."""
+    e = case.evidence
+    tol = checks.tolerance_of(e, e.pose.depth_mm)[unit_index]
+    k = (checks.yaw_multiplier if element == "yaw_deg" else checks.plane_multiplier)(e.plane.fit, V.uncertainty_sigmas)
+    cut = _plane(_sigma(case, **{element: 0.8 * tol / k}), visible_inlier_share=1.0)
+    assert check(cut, V) is None
+    why = _fails(check, _plane(cut, visible_inlier_share=0.8)).why
+    assert "x 1.51: 80% of the visible face in the inlier band" in why
+
+
+def test_yaw_uncertainty_on_few_degrees_of_freedom_takes_the_tails_its_scatter_shows(case):
+    """set-D approach 013 frame 6 (industrial pallet, 2.79 m): the slope's variance on 16 clusters, 5.25
+    effective degrees of freedom, claimed yaw sigma 0.209 deg where the frames beside it claim 0.38-0.69
+    and the errors scatter 0.45: 1.03 deg off against 1 deg. Twice the effective number as degrees of
+    freedom allowed 4.02 sigmas (0.84 deg, valid); the sigma estimates' own frame-to-frame scatter shows
+    0.8-0.9 times the effective number, which asks for more than the tolerance."""
+    e = case.evidence
+    tol = checks.tolerance_of(e, e.pose.depth_mm)[2]
+    k13 = _plane(_sigma(case, yaw_deg=0.209 * tol), n_clusters=16, slope_dof=5.25, visible_inlier_share=0.98)
+    assert checks.yaw_multiplier(k13.evidence.plane.fit, 3.0, slope_dof_factor=2.0) * 0.209 < 0.85
+    assert checks.yaw_multiplier(k13.evidence.plane.fit, 3.0) >= checks.student_t_multiplier(3.0, 4.25)
+    assert _fails(checks.yaw_uncertainty, k13).why.startswith("yaw uncertainty 0.21 deg")
+    # a yaw sigma the same slope geometry can carry still passes
+    assert checks.yaw_uncertainty(_sigma(k13, yaw_deg=0.14 * tol), V) is None
+
+
 def test_edge_agreement(case):
     e = case.evidence
     tol = checks.tolerance_of(e, e.pose.depth_mm)[1]
