@@ -30,8 +30,9 @@ PLANE_RESIDUAL_SIGMAS = 2.5
 MIN_REGION_POINTS = 5
 # The yaw check's Student-t tails use this many times the plane slope's effective degrees of freedom,
 # minus one (0 would use the clusters only): the degrees of freedom its sigma estimate shows, measured from
-# how much it scatters between consecutive frames of one approach (0.8-0.9 times the effective number;
-# docs/notes/validity-robustness.md). Twice it matched the 95 % quantiles but left 3-5 sigma low draws valid.
+# how much it scatters between consecutive frames of one approach (0.7-0.95 times the effective number,
+# median 0.84; docs/notes/validity-robustness.md). Twice it matched the 95 % quantiles but left 3-5 sigma
+# low draws valid.
 SLOPE_DOF_FACTOR = 1.0
 # The reference regions carry no covariance of their own: they may differ by this many times the
 # disagreement limit of the fused pose's sigma.

@@ -390,7 +390,7 @@ def test_yaw_uncertainty_on_few_degrees_of_freedom_takes_the_tails_its_scatter_s
     effective degrees of freedom, claimed yaw sigma 0.209 deg where the frames beside it claim 0.38-0.69
     and the errors scatter 0.45: 1.03 deg off against 1 deg. Twice the effective number as degrees of
     freedom allowed 4.02 sigmas (0.84 deg, valid); the sigma estimates' own frame-to-frame scatter shows
-    0.8-0.9 times the effective number, which asks for more than the tolerance."""
+    0.7-0.95 times the effective number, which asks for more than the tolerance."""
     e = case.evidence
     tol = checks.tolerance_of(e, e.pose.depth_mm)[2]
     k13 = _plane(_sigma(case, yaw_deg=0.209 * tol), n_clusters=16, slope_dof=5.25, visible_inlier_share=0.98)
