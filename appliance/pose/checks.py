@@ -38,6 +38,15 @@ PARTIAL_EDGE_MIN_ROWS = 3
 # The PnP and the reference regions' yaws may both lie this share of the yaw tolerance from the pose's yaw,
 # on the same side: beyond it the nearer of them alone already puts the pose out of tolerance.
 YAW_CONSENSUS_TOLERANCE_SHARE = 1.0
+# A face with depth on less than validity.min_depth_coverage (a dark or shiny face: stereo dropouts) still counts
+# from this share on, where its uncertainty fits well inside the tolerances (``depth_coverage``); below it there
+# is hardly a plane to speak of.
+SPARSE_DEPTH_MIN_COVERAGE = 0.05
+# On such sparse faces the errors outrun the reported sigmas by this much more than on the others (95th percentile
+# of |error| / sigma, set D seed 8819: depth 2.94 against 2.08, yaw 3.99 against 2.05): the depth and yaw
+# uncertainty must fit the tolerances this many times over the check's own multiple.
+SPARSE_DEPTH_DEPTH_WIDENING = 1.4
+SPARSE_DEPTH_YAW_WIDENING = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,11 +156,27 @@ def landmark_geometry(c: Case, v: ValiditySettings) -> Failure | None:
 # --- depth evidence of a face plane -------------------------------------------------------------------
 
 def depth_coverage(c: Case, v: ValiditySettings) -> Failure | None:
-    """Depth on at least ``min_depth_coverage`` of the solid face: fewer is a frame of stereo dropouts."""
-    share = c.evidence.plane.depth_coverage
-    if share < v.min_depth_coverage:
-        return Failure("depth_coverage", f"depth on {share:.0%} of the face < {v.min_depth_coverage:.0%}")
-    return None
+    """Depth on at least ``min_depth_coverage`` of the solid face, or a sparse face whose pose needs no more:
+    a dark or shiny face leaves stereo dropouts, and then the errors of its depth and yaw outrun their sigmas
+    (SPARSE_DEPTH_*_WIDENING), so such a face counts from SPARSE_DEPTH_MIN_COVERAGE on only where its depth
+    and yaw uncertainty, widened by that, still fit their tolerances. The face is the requested carrier's by
+    every other check; the coverage only asks whether its pose is measured well enough."""
+    e = c.evidence
+    share = e.plane.depth_coverage
+    if share >= v.min_depth_coverage:
+        return None
+    why = f"depth on {share:.0%} of the face < {v.min_depth_coverage:.0%}"
+    if share < SPARSE_DEPTH_MIN_COVERAGE:
+        return Failure("depth_coverage", f"{why} and < {SPARSE_DEPTH_MIN_COVERAGE:.0%}")
+    depth_need, depth_tol = _uncertainty_need(e, "depth_mm", v), tolerance_of(e, e.pose.depth_mm)[0]
+    yaw_need, yaw_tol = _uncertainty_need(e, "yaw_deg", v), tolerance_of(e, e.pose.depth_mm)[2]
+    depth_need *= SPARSE_DEPTH_DEPTH_WIDENING
+    yaw_need *= SPARSE_DEPTH_YAW_WIDENING
+    if depth_need <= depth_tol and yaw_need <= yaw_tol:
+        return None
+    return Failure("depth_coverage", f"{why}, and on so sparse a face the depth and yaw need {depth_need:.1f} mm "
+                                     f"and {yaw_need:.2f} deg of the {depth_tol:.1f} mm and {yaw_tol:.2f} deg "
+                                     f"tolerances")
 
 
 def plane_inliers(c: Case, v: ValiditySettings) -> Failure | None:
@@ -369,6 +394,14 @@ def _widened(e: Evidence, element: str, k_residual: float, k: float) -> float:
     if not total > 0:
         return k_residual
     return math.hypot(k_residual * getattr(without_camera(e), element), k * cam) / total
+
+
+def _uncertainty_need(e: Evidence, element: str, v: ValiditySettings) -> float:
+    """What ``depth_uncertainty`` or ``yaw_uncertainty`` asks to fit in the tolerance: the sigma times its
+    multiple (``_widened``), in mm or degrees."""
+    fit = e.plane.fit if e.plane else None
+    tails = plane_multiplier if element == "depth_mm" else yaw_multiplier
+    return _widened(e, element, tails(fit, v.uncertainty_sigmas), v.uncertainty_sigmas) * getattr(e.sigma, element)
 
 
 def depth_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:

@@ -94,10 +94,34 @@ def test_landmark_geometry_area_is_a_site_threshold(case):
 
 
 def test_depth_coverage(case):
-    plane = case.evidence.plane
+    """Full coverage passes; a sparse face passes only while its widened depth and yaw uncertainty fit the
+    tolerances (the case's: 16 mm, 1 deg at 1.6 m), and never below SPARSE_DEPTH_MIN_COVERAGE."""
+    e = case.evidence
+    plane = e.plane
     assert checks.depth_coverage(_with(case, plane=replace(plane, depth_coverage=0.3)), V) is None
-    assert _fails(checks.depth_coverage, _with(case, plane=replace(plane, depth_coverage=0.29))).why == \
-        "depth on 29% of the face < 30%"
+    sparse = _with(case, plane=replace(plane, depth_coverage=0.29))
+    depth_tol, _, yaw_tol = checks.tolerance_of(e, e.pose.depth_mm)
+    depth_need = checks._uncertainty_need(e, "depth_mm", V) * checks.SPARSE_DEPTH_DEPTH_WIDENING
+    yaw_need = checks._uncertainty_need(e, "yaw_deg", V) * checks.SPARSE_DEPTH_YAW_WIDENING
+    assert depth_need < depth_tol and yaw_need < yaw_tol  # this frame is measured well enough
+    assert checks.depth_coverage(sparse, V) is None
+    assert checks.depth_coverage(_with(case, plane=replace(plane, depth_coverage=0.05)), V) is None
+    assert _fails(checks.depth_coverage, _with(case, plane=replace(plane, depth_coverage=0.049))).why == \
+        "depth on 5% of the face < 30% and < 5%"
+    # The same sparse face with a yaw sigma that passes yaw_uncertainty but not the sparse widening: refused.
+    yaw_k = checks._uncertainty_need(e, "yaw_deg", V) / e.sigma.yaw_deg
+    wide = replace(e.sigma, yaw_deg=0.75 * yaw_tol / yaw_k)
+    wide_case = replace(sparse, evidence=replace(sparse.evidence, sigma=wide))
+    assert checks.yaw_uncertainty(wide_case, V) is None
+    why = _fails(checks.depth_coverage, wide_case).why
+    assert why.startswith("depth on 29% of the face < 30%, and on so sparse a face the depth and yaw need") \
+        and why.endswith("deg tolerances"), why
+    # ... and likewise the depth sigma.
+    depth_k = checks._uncertainty_need(e, "depth_mm", V) / e.sigma.depth_mm
+    deep = replace(e.sigma, depth_mm=0.8 * depth_tol / depth_k)
+    deep_case = replace(sparse, evidence=replace(sparse.evidence, sigma=deep))
+    assert checks.depth_uncertainty(deep_case, V) is None
+    _fails(checks.depth_coverage, deep_case)
 
 
 def test_plane_inliers(case):
