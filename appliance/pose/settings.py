@@ -216,7 +216,8 @@ class ValiditySettings(_Settings):
     min_depth_coverage: float = Field(
         0.3, ge=0, le=1,
         description="Share of the solid face's pixels that have a depth value, at least (0..1); "
-                    "below this the frame has too many stereo dropouts.")
+                    "below this (stereo dropouts: a dark or shiny face) the face counts from 5 % on only where "
+                    "its depth and yaw uncertainty, widened for so sparse a face, still fit the tolerances.")
     max_occluded_share: float = Field(
         0.5, ge=0, le=1, description="Largest share of the solid face hidden by something nearer (0..1).")
     require_both_edges: bool = Field(
