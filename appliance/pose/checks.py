@@ -168,10 +168,9 @@ def depth_coverage(c: Case, v: ValiditySettings) -> Failure | None:
     why = f"depth on {share:.0%} of the face < {v.min_depth_coverage:.0%}"
     if share < SPARSE_DEPTH_MIN_COVERAGE:
         return Failure("depth_coverage", f"{why} and < {SPARSE_DEPTH_MIN_COVERAGE:.0%}")
-    depth_need, depth_tol = _uncertainty_need(e, "depth_mm", v), tolerance_of(e, e.pose.depth_mm)[0]
-    yaw_need, yaw_tol = _uncertainty_need(e, "yaw_deg", v), tolerance_of(e, e.pose.depth_mm)[2]
-    depth_need *= SPARSE_DEPTH_DEPTH_WIDENING
-    yaw_need *= SPARSE_DEPTH_YAW_WIDENING
+    depth_tol, _, yaw_tol = tolerance_of(e, e.pose.depth_mm)
+    depth_need = SPARSE_DEPTH_DEPTH_WIDENING * _uncertainty_need(e, "depth_mm", v)
+    yaw_need = SPARSE_DEPTH_YAW_WIDENING * _uncertainty_need(e, "yaw_deg", v)
     if depth_need <= depth_tol and yaw_need <= yaw_tol:
         return None
     return Failure("depth_coverage", f"{why}, and on so sparse a face the depth and yaw need {depth_need:.1f} mm "
@@ -396,21 +395,26 @@ def _widened(e: Evidence, element: str, k_residual: float, k: float) -> float:
     return math.hypot(k_residual * getattr(without_camera(e), element), k * cam) / total
 
 
-def _uncertainty_need(e: Evidence, element: str, v: ValiditySettings) -> float:
-    """What ``depth_uncertainty`` or ``yaw_uncertainty`` asks to fit in the tolerance: the sigma times its
-    multiple (``_widened``), in mm or degrees."""
+def _sigmas_asked(e: Evidence, element: str, v: ValiditySettings) -> float:
+    """How many total sigmas of ``element`` ("depth_mm" or "yaw_deg") its uncertainty check asks to fit in
+    the tolerance: ``uncertainty_sigmas``, the residuals' part Student-t widened (``plane_multiplier``,
+    ``yaw_multiplier``), the camera's systematic part not (``_widened``)."""
     fit = e.plane.fit if e.plane else None
     tails = plane_multiplier if element == "depth_mm" else yaw_multiplier
-    return _widened(e, element, tails(fit, v.uncertainty_sigmas), v.uncertainty_sigmas) * getattr(e.sigma, element)
+    return _widened(e, element, tails(fit, v.uncertainty_sigmas), v.uncertainty_sigmas)
+
+
+def _uncertainty_need(e: Evidence, element: str, v: ValiditySettings) -> float:
+    """What ``depth_uncertainty`` or ``yaw_uncertainty`` asks to fit in the tolerance, in mm or degrees."""
+    return _sigmas_asked(e, element, v) * getattr(e.sigma, element)
 
 
 def depth_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
     """``uncertainty_sigmas`` depth sigmas fit in the depth tolerance; the residuals' part Student-t widened
     (``plane_multiplier``), the camera's systematic part not (``_widened``)."""
     e = c.evidence
-    k = _widened(e, "depth_mm", plane_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
-                 v.uncertainty_sigmas)
-    return _uncertainty("depth", e.sigma.depth_mm, tolerance_of(e, e.pose.depth_mm)[0], "mm", k)
+    return _uncertainty("depth", e.sigma.depth_mm, tolerance_of(e, e.pose.depth_mm)[0], "mm",
+                        _sigmas_asked(e, "depth_mm", v))
 
 
 def offset_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
@@ -424,9 +428,8 @@ def yaw_uncertainty(c: Case, v: ValiditySettings) -> Failure | None:
     """``uncertainty_sigmas`` yaw sigmas fit in the yaw tolerance; the residuals' part Student-t widened
     (``yaw_multiplier``), the camera's systematic part not."""
     e = c.evidence
-    k = _widened(e, "yaw_deg", yaw_multiplier(e.plane.fit if e.plane else None, v.uncertainty_sigmas),
-                 v.uncertainty_sigmas)
-    return _uncertainty("yaw", e.sigma.yaw_deg, tolerance_of(e, e.pose.depth_mm)[2], "deg", k)
+    return _uncertainty("yaw", e.sigma.yaw_deg, tolerance_of(e, e.pose.depth_mm)[2], "deg",
+                        _sigmas_asked(e, "yaw_deg", v))
 
 
 def edge_agreement(c: Case, v: ValiditySettings) -> Failure | None:

@@ -100,16 +100,16 @@ def test_depth_coverage(case):
     plane = e.plane
     assert checks.depth_coverage(_with(case, plane=replace(plane, depth_coverage=0.3)), V) is None
     sparse = _with(case, plane=replace(plane, depth_coverage=0.29))
+    assert checks.depth_coverage(sparse, V) is None
     depth_tol, _, yaw_tol = checks.tolerance_of(e, e.pose.depth_mm)
     depth_need = checks._uncertainty_need(e, "depth_mm", V) * checks.SPARSE_DEPTH_DEPTH_WIDENING
     yaw_need = checks._uncertainty_need(e, "yaw_deg", V) * checks.SPARSE_DEPTH_YAW_WIDENING
-    assert depth_need < depth_tol and yaw_need < yaw_tol  # this frame is measured well enough
-    assert checks.depth_coverage(sparse, V) is None
+    assert depth_need < depth_tol and yaw_need < yaw_tol  # why: this frame is measured well enough
     assert checks.depth_coverage(_with(case, plane=replace(plane, depth_coverage=0.05)), V) is None
     assert _fails(checks.depth_coverage, _with(case, plane=replace(plane, depth_coverage=0.049))).why == \
         "depth on 5% of the face < 30% and < 5%"
     # The same sparse face with a yaw sigma that passes yaw_uncertainty but not the sparse widening: refused.
-    yaw_k = checks._uncertainty_need(e, "yaw_deg", V) / e.sigma.yaw_deg
+    yaw_k = checks._sigmas_asked(e, "yaw_deg", V)
     wide = replace(e.sigma, yaw_deg=0.75 * yaw_tol / yaw_k)
     wide_case = replace(sparse, evidence=replace(sparse.evidence, sigma=wide))
     assert checks.yaw_uncertainty(wide_case, V) is None
@@ -117,7 +117,7 @@ def test_depth_coverage(case):
     assert why.startswith("depth on 29% of the face < 30%, and on so sparse a face the depth and yaw need") \
         and why.endswith("deg tolerances"), why
     # ... and likewise the depth sigma.
-    depth_k = checks._uncertainty_need(e, "depth_mm", V) / e.sigma.depth_mm
+    depth_k = checks._sigmas_asked(e, "depth_mm", V)
     deep = replace(e.sigma, depth_mm=0.8 * depth_tol / depth_k)
     deep_case = replace(sparse, evidence=replace(sparse.evidence, sigma=deep))
     assert checks.depth_uncertainty(deep_case, V) is None
