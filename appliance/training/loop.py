@@ -162,20 +162,76 @@ def _caches(sets: list[tuple[str, str]], catalogue: Catalogue, spec: InputSpec, 
                      np.concatenate(frames), np.concatenate([c.kind for c in caches]))
 
 
+def _initial_model(cfg: TrainConfig) -> tuple[Any, Any, InputSpec]:
+    """The network to train, the ONNX model it starts from (None: random weights) and the input spec."""
+    if cfg.init_model:
+        # the ONNX holds batch normalisation folded into the convolutions (onnx_weights): its statistics
+        # stay frozen, so the first step starts from exactly the model that was shipped
+        model, base = model_from_onnx(cfg.init_model)
+        return model, base, base.spec
+    spec = InputSpec.from_dict(cfg.spec)
+    return LandmarkNet(cfg.head, spec.width, spec.height, cfg.use_colour, cfg.use_depth, cfg.channels), None, spec
+
+
+def _resume(ckpt_path: Path, model: Any, opt: Any, sched: Any) -> tuple[int, list[dict[str, float]], float, float]:
+    """Load ``ckpt_path`` into model, optimiser and schedule: (epochs done, history, best, elapsed s)."""
+    try:
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+    except Exception as exc:  # a checkpoint of another network or a damaged file
+        raise TrainingError(f"{ckpt_path}: cannot resume from this checkpoint: {exc}") from exc
+    log.info("resumed from %s after epoch %d", ckpt_path, ck["epoch"])
+    return ck["epoch"], ck["history"], ck["best"], ck.get("elapsed_s", 0.0)
+
+
+def _run_epoch(cfg: TrainConfig, epoch: int, model: Any, frozen_bn: bool, train_cache: Any, spec: InputSpec,
+               opt: Any, sched: Any, progress: _Progress) -> float:
+    """One epoch of seeded batches; returns the mean training loss."""
+    model.train()
+    if frozen_bn:
+        freeze_batch_norm(model)
+    batches = Batches(train_cache, spec, cfg.batch_size, True, np.random.default_rng([cfg.seed, epoch]))
+    total, seen, t_ep = 0.0, 0, time.monotonic()
+    for step, batch in enumerate(batches):
+        loss, _ = _loss(model, batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if sched.last_epoch < sched.total_steps - 1:
+            sched.step()
+        total += float(loss.detach()) * len(batch[0])
+        seen += len(batch[0])
+        rate = seen / max(time.monotonic() - t_ep, 1e-6)
+        left = ((len(batches) - step - 1) + (cfg.epochs - epoch - 1) * len(batches)) * cfg.batch_size / rate
+        progress.show(f"epoch {epoch + 1}/{cfg.epochs} step {step + 1}/{len(batches)} loss {total / seen:.4f} "
+                      f"{rate:.0f} crops/s, about {left / 60:.1f} min left")
+    return total / max(seen, 1)
+
+
+def _training_record(cfg: TrainConfig, train_cache: Any, history: list[dict[str, float]], base: Any,
+                     equivalence: Any, wall_s: float, total_s: float) -> dict[str, Any]:
+    """What the sidecar says about how the model was trained."""
+    best_row = min(history, key=lambda h: h["val_mean_px"])
+    return {
+        "train_sets": [{"dataset": r, "split": s} for r, s in cfg.train], "val_sets": [{"dataset": r, "split": s} for r, s in cfg.val],
+        "frames": train_cache.frames, "crops": len(train_cache), "epochs_run": len(history),
+        "best_epoch": best_row["epoch"], "validation": {k: v for k, v in best_row.items() if k.startswith("val_")},
+        "wall_s": round(wall_s, 1), "total_s_including_cropping": round(total_s, 1),
+        "threads": cfg.threads, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
+        "equivalence": equivalence, "config": {k: v for k, v in asdict(cfg).items() if k not in ("spec", "provenance")},
+        **({"initialised_from": {"model": str(cfg.init_model), "sha256": base.sha256}} if base is not None else {}),
+        **cfg.provenance,
+    }
+
+
 def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
     """Train, export ``<out_dir>/<model_name>.onnx`` with its sidecar; returns the summary."""
     t_start = time.monotonic()
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    base = None
-    if cfg.init_model:
-        # the ONNX holds batch normalisation folded into the convolutions (onnx_weights): its statistics
-        # stay frozen, so the first step starts from exactly the model that was shipped
-        model, base = model_from_onnx(cfg.init_model)
-        spec = base.spec
-    else:
-        spec = InputSpec.from_dict(cfg.spec)
-        model = LandmarkNet(cfg.head, spec.width, spec.height, cfg.use_colour, cfg.use_depth, cfg.channels)
+    model, base, spec = _initial_model(cfg)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = Path(cfg.cache_dir) if cfg.cache_dir else out / "cache"
@@ -195,41 +251,14 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
     history: list[dict[str, float]] = []
     start_epoch, best, elapsed_before = 0, math.inf, 0.0
     if cfg.resume and ckpt_path.is_file():
-        try:
-            ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-            model.load_state_dict(ck["model"])
-            opt.load_state_dict(ck["optimizer"])
-            sched.load_state_dict(ck["scheduler"])
-        except Exception as exc:  # a checkpoint of another network or a damaged file
-            raise TrainingError(f"{ckpt_path}: cannot resume from this checkpoint: {exc}") from exc
-        start_epoch, history, best = ck["epoch"], ck["history"], ck["best"]
-        elapsed_before = ck.get("elapsed_s", 0.0)
-        log.info("resumed from %s after epoch %d", ckpt_path, start_epoch)
+        start_epoch, history, best, elapsed_before = _resume(ckpt_path, model, opt, sched)
     progress = _Progress()
     t_run = time.monotonic()
     for epoch in range(start_epoch, cfg.epochs):
-        model.train()
-        if base is not None:
-            freeze_batch_norm(model)
-        rng = np.random.default_rng([cfg.seed, epoch])
-        batches = Batches(train_cache, spec, cfg.batch_size, True, rng)
-        total, seen, t_ep = 0.0, 0, time.monotonic()
-        for step, batch in enumerate(batches):
-            loss, _ = _loss(model, batch)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            if sched.last_epoch < sched.total_steps - 1:
-                sched.step()
-            total += float(loss.detach()) * len(batch[0])
-            seen += len(batch[0])
-            rate = seen / max(time.monotonic() - t_ep, 1e-6)
-            left = ((len(batches) - step - 1) + (cfg.epochs - epoch - 1) * len(batches)) * cfg.batch_size / rate
-            progress.show(f"epoch {epoch + 1}/{cfg.epochs} step {step + 1}/{len(batches)} loss {total / seen:.4f} "
-                          f"{rate:.0f} crops/s, about {left / 60:.1f} min left")
+        train_loss = _run_epoch(cfg, epoch, model, base is not None, train_cache, spec, opt, sched, progress)
         metrics = _evaluate(model, val_cache, spec, 64)
         elapsed = elapsed_before + time.monotonic() - t_run
-        row = {"epoch": epoch + 1, "train_loss": total / max(seen, 1), "lr": float(sched.get_last_lr()[0]),
+        row = {"epoch": epoch + 1, "train_loss": train_loss, "lr": float(sched.get_last_lr()[0]),
                "elapsed_s": elapsed, **metrics}
         history.append(row)
         progress.show(f"epoch {epoch + 1}/{cfg.epochs}: loss {row['train_loss']:.4f}, validation mean "
@@ -255,18 +284,8 @@ def train(cfg: TrainConfig, catalogue: Catalogue) -> dict[str, Any]:
     onnx_path = export_onnx(model, out / f"{cfg.model_name}.onnx")
     batch = next(iter(Batches(val_cache, spec, 16, False, np.random.default_rng(0), all_variants=True)))
     equivalence = check_equivalence(model, onnx_path, batch[0], batch[1], batch[2])
-    best_row = min(history, key=lambda h: h["val_mean_px"])
-    training = {
-        "train_sets": [{"dataset": r, "split": s} for r, s in cfg.train], "val_sets": [{"dataset": r, "split": s} for r, s in cfg.val],
-        "frames": train_cache.frames, "crops": len(train_cache), "epochs_run": len(history),
-        "best_epoch": best_row["epoch"], "validation": {k: v for k, v in best_row.items() if k.startswith("val_")},
-        "wall_s": round(elapsed_before + time.monotonic() - t_run, 1),
-        "total_s_including_cropping": round(time.monotonic() - t_start, 1),
-        "threads": cfg.threads, "torch": torch.__version__, "machine": platform.processor() or platform.machine(),
-        "equivalence": equivalence, "config": {k: v for k, v in asdict(cfg).items() if k not in ("spec", "provenance")},
-        **({"initialised_from": {"model": str(cfg.init_model), "sha256": base.sha256}} if base is not None else {}),
-        **cfg.provenance,
-    }
+    training = _training_record(cfg, train_cache, history, base, equivalence,
+                                elapsed_before + time.monotonic() - t_run, time.monotonic() - t_start)
     info = write_sidecar(onnx_path, spec, model.config, training)
     log.info("wrote %s (sha256 %s) and %s", onnx_path, info.sha256[:12], onnx_path.with_suffix(".json").name)
     return {"onnx": str(onnx_path), "sha256": info.sha256, "history": history, "training": training}
