@@ -257,6 +257,24 @@ def by_appearance(scores: list[FrameScore]) -> dict[str, dict]:
     return {k: summarise(v) for k, v in sorted(rows.items())}
 
 
+def _availability_targets(scores: list[FrameScore], allf: dict) -> list[tuple[str, bool, str]]:
+    """Issue 19's availability targets: overall, every carrier type, near, and against the estimator's ceiling."""
+    avail, ceiling = allf["availability"], allf["availability_ceiling"]
+    res = [("availability >= 85 %", bool(avail >= 0.85), f"{avail:.2%} (estimator ceiling {ceiling:.2%})")]
+    types = {k: summarise(v)["availability"] for k, v in sorted(group(scores, "carrier_type").items()) if k}
+    types = {k: a for k, a in types.items() if not math.isnan(a)}
+    if types:
+        worst = min(types, key=types.get)
+        res.append(("every carrier type >= 70 %", bool(types[worst] >= 0.70), f"lowest {worst} {types[worst]:.2%}"))
+    near = [s for s in scores if s.bucket == "0.8-1.5 m"]
+    if near:
+        a = summarise(near)["availability"]
+        res.append(("availability at 0.8-1.5 m >= 98 %", bool(a >= 0.98), f"{a:.2%}"))
+    share = avail / ceiling if ceiling > 0 else math.nan
+    res.append(("availability >= 90 % of the estimator's ceiling", bool(share >= 0.90), f"{share:.1%}"))
+    return res
+
+
 def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:
     """The issue's targets, on frames whose true (or, without a target, expected) depth is 0.8-3.0 m."""
     lo, hi = TARGET_DEPTH_MM
@@ -269,8 +287,7 @@ def targets(scores: list[FrameScore]) -> list[tuple[str, bool, str]]:
         v = s["within_tolerance_frames"]
         res.append((f"within tolerance among valid, {k} >= 99.5 %", bool(v >= 0.995), f"{v:.2%}"))
     allf = summarise(scores)
-    res.append(("availability >= 98 %", bool(allf["availability"] >= 0.98),
-                f"{allf['availability']:.2%} (estimator ceiling {allf['availability_ceiling']:.2%})"))
+    res += _availability_targets(scores, allf)
     res.append(("false-valid <= 0.2 %", bool(allf["false_valid_rate"] <= 0.002), f"{allf['false_valid_rate']:.2%}"))
     nc = allf["no_carrier_not_valid"]
     res.append(("no-carrier frames never valid", bool(nc == 1.0) if not math.isnan(nc) else False,

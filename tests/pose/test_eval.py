@@ -337,3 +337,23 @@ def test_eval_says_up_front_when_the_settings_are_an_uncalibrated_camera(tmp_pat
     calibrated.write_text("pose: {depth_scale_sigma: 0.0015}\n")
     assert main(["eval", str(ds), "--detector", "oracle:0.5", "--method", "ours", "--config", str(calibrated)]) == 0
     assert "no result can be VALID" not in capsys.readouterr().out
+
+
+def test_targets_are_issue_19s_availability_targets():
+    """Overall >= 85 %, every type >= 70 %, 0.8-1.5 m >= 98 % and >= 90 % of the estimator's ceiling."""
+    from appliance.domain import Pose
+    from appliance.pose.scoring import FrameScore, targets
+
+    def frame(carrier_type, bucket, depth, valid):  # a refused frame's computed pose was within tolerance
+        return FrameScore(klass="exact", carrier_type=carrier_type, bucket=bucket, in_envelope=True, has_target=True,
+                          valid=valid, code="OK" if valid else "LOW_CONFIDENCE", ref_depth_mm=depth,
+                          error=Pose(0.0, 0.0, 0.0) if valid else None, within=(True, True, True) if valid else None,
+                          refused_within=None if valid else True)
+
+    scores = [frame("euro_pallet", "0.8-1.5 m", 1000.0, True)] * 8 + [frame("klt_6280", "1.5-2.2 m", 2000.0, False)] \
+        * 2 + [frame("klt_6280", "1.5-2.2 m", 2000.0, True)] * 2
+    got = {t: (ok, measured) for t, ok, measured in targets(scores)}
+    assert got["availability >= 85 %"] == (False, "83.33% (estimator ceiling 100.00%)")  # 10 of 12 valid
+    assert got["every carrier type >= 70 %"] == (False, "lowest klt_6280 50.00%")
+    assert got["availability at 0.8-1.5 m >= 98 %"] == (True, "100.00%")
+    assert got["availability >= 90 % of the estimator's ceiling"] == (False, "83.3%")
