@@ -33,6 +33,8 @@ from appliance.config import load_config
 from appliance.domain import DetectionRequest, DetectionResult, Pose
 from appliance.errors import ConfigError, DatasetError, OperationError
 from appliance.pose.settings import camera_depth_error_share
+from appliance.pose.validity import within_envelope
+from appliance.tracking.path import trace_tails
 
 # Distance bands of the report (true depth, mm), nearest first; the targets are stated from 2.5 and 1.5 m in.
 BANDS_MM = ((0.0, 1500.0), (1500.0, 2000.0), (2000.0, 2500.0), (2500.0, 3000.0), (3000.0, math.inf))
@@ -75,6 +77,7 @@ class FrameRow:
     work_ms: float = 0.0       # single-shot: pipeline time of all the request's frames
     frames_used: int = 1       # single-shot: frames the request looked at
     moved: bool = False        # single-shot: a frame moved beyond noise
+    in_envelope: bool = True   # the carrier lies within the envelope around the request's expected pose
 
 
 @dataclass
@@ -165,7 +168,8 @@ async def _replay(path: Path, step: _Step, catalogue, real_time: bool, request_i
         out.rows.append(FrameRow(truth.depth_mm, reported, single, err, serr,
                                  err is not None and not _within(err, tol),
                                  serr is not None and not _within(serr, tol), event, fusion_ms, fused_valid,
-                                 fusion_cpu_ms))
+                                 fusion_cpu_ms,
+                                 in_envelope=within_envelope(truth, gt.request.expected, step.pipeline.envelope)))
     out.resets = (step.tracker.resets - resets0) if step.tracker is not None else 0
     return out
 
@@ -196,14 +200,14 @@ async def _replay_single(path: Path, pipeline, fusion, catalogue, real_time: boo
 
         async def process(f, hint):
             tr = await asyncio.to_thread(pipeline.process_traced, f, request, f.vehicle_from_camera, hint)
-            return tr.result, tr.raw_pose
+            return tr.result, tr.raw_pose, trace_tails(pipeline, tr)
 
         t0 = time.perf_counter()
-        first, raw = await process(frame, None)
+        first, raw, tails = await process(frame, None)
         if fusion is None:
             reported, used, moved, fused_valid, truth_now = first, 1, False, False, truth
         else:
-            answer = await fusion.answer(request, frame, first, raw, pull, process)
+            answer = await fusion.answer(request, frame, first, raw, pull, process, tails)
             reported, used, moved, fused_valid = answer.result, answer.frames, answer.moved, answer.fused_valid
             truth_now = newest[0].true_pose()
         work_ms = (time.perf_counter() - t0) * 1000.0
@@ -212,7 +216,7 @@ async def _replay_single(path: Path, pipeline, fusion, catalogue, real_time: boo
         serr = first.pose.minus(truth) if first.valid else None
         out.rows.append(FrameRow(truth.depth_mm, reported, first, err, serr, err is not None and not _within(err, tol),
                                  serr is not None and not _within(serr, tol), "", 0.0, fused_valid, 0.0, work_ms,
-                                 used, moved))
+                                 used, moved, within_envelope(truth, gt.request.expected, pipeline.envelope)))
     return out
 
 
@@ -248,7 +252,9 @@ def _share(rows: list[FrameRow], valid) -> str:
 
 
 def _band_rows(rows: list[FrameRow], lo: float, hi: float) -> list[FrameRow]:
-    return [r for r in rows if lo <= r.depth_mm < hi]
+    """The frames that count for availability in the band: a carrier outside the envelope around the expected
+    pose must not be VALID (OUT_OF_RANGE is the right answer), so it is left out, as ``eval`` does."""
+    return [r for r in rows if lo <= r.depth_mm < hi and r.in_envelope]
 
 
 def _mean_abs(errors: list[Pose]) -> str:
@@ -298,8 +304,11 @@ def _summary(approaches: list[Approach]) -> None:
         label = f"{lo / 1000:.1f}-{hi / 1000:.1f} m" if math.isfinite(hi) else f">= {lo / 1000:.1f} m"
         print(f"  {label:12} {len(b):5d} frames  {_share(b, lambda r: r.fused.valid)} % / "
               f"{_share(b, lambda r: r.single.valid)} %")
-    far = [r for r in rows if r.depth_mm <= FAR_MM]
-    near = [r for r in rows if r.depth_mm <= NEAR_MM]
+    outside = sum(not r.in_envelope for r in rows)
+    if outside:
+        print(f"  ({outside} frames whose carrier lay outside the envelope around the expected pose are left out)")
+    far = _band_rows(rows, 0.0, FAR_MM + 1e-9)
+    near = _band_rows(rows, 0.0, NEAR_MM + 1e-9)
     print(f"  from {FAR_MM / 1000:.1f} m in: {_share(far, lambda r: r.fused.valid)} % / "
           f"{_share(far, lambda r: r.single.valid)} %   (target >= 95 %)")
     print(f"  from {NEAR_MM / 1000:.1f} m in: {_share(near, lambda r: r.fused.valid)} % / "
@@ -307,7 +316,7 @@ def _summary(approaches: list[Approach]) -> None:
           f"{sum(not r.fused.valid for r in near)}")
     for name in sorted({a.carrier_type for a in approaches if a.carrier_type}):
         mine = [r for a in approaches if a.carrier_type == name for r in a.rows]
-        f, n = [r for r in mine if r.depth_mm <= FAR_MM], [r for r in mine if r.depth_mm <= NEAR_MM]
+        f, n = _band_rows(mine, 0.0, FAR_MM + 1e-9), _band_rows(mine, 0.0, NEAR_MM + 1e-9)
         print(f"  {name:18} from {FAR_MM / 1000:.1f} m in {_share(f, lambda r: r.fused.valid)} % / "
               f"{_share(f, lambda r: r.single.valid)} %, from {NEAR_MM / 1000:.1f} m in "
               f"{_share(n, lambda r: r.fused.valid)} % / {_share(n, lambda r: r.single.valid)} % "

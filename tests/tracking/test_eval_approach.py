@@ -70,3 +70,25 @@ def test_the_averaging_ceiling_keeps_a_shared_error_and_averages_a_changing_one(
     assert len(changing) == 3 and all(abs(e.depth_mm) < 0.1 for e in changing)  # noise averages out
     gap = _averaged_errors([approach([Pose(0.1, 0.0, 0.0)] * 4 + [None] + [Pose(0.1, 0.0, 0.0)] * 4)], 5)
     assert gap == []  # only runs of valid frames
+
+
+def test_eval_approach_single_requests_look_at_the_next_frames_and_see_the_vehicle_move(tiny_recording, tmp_path):
+    if not DEFAULT_MODEL_PATH.exists():
+        pytest.skip("the shipped landmark model is not in the tree")
+    calibrated = tmp_path / "cal.yaml"
+    calibrated.write_text("pose: {depth_scale_sigma: 0.0015, disparity_offset_sigma_px: 0}\n")
+    done = _eval("--config", str(calibrated), "--frames-per-request", "3", str(tiny_recording))
+    assert done.returncode == 0, done.stderr
+    assert "1 recordings, 3 single-shot requests of up to 3 frames each" in done.stdout, done.stdout
+    # the recording approaches at 0.5 m/s: its frames show the vehicle moving, so no request fuses them
+    assert "false-valid: 0 (first frame alone 0); fused 0, moved beyond noise 3" in done.stdout
+
+
+def test_availability_leaves_out_frames_whose_carrier_is_outside_the_envelope():
+    from appliance.commands.eval_approach import FrameRow, _band_rows
+    from appliance.domain import DetectionResult, ResultCode
+
+    refused = DetectionResult(ResultCode.OUT_OF_RANGE)
+    rows = [FrameRow(1200.0, refused, refused, None, None, False, False, "", 0.0, in_envelope=False),
+            FrameRow(1300.0, refused, refused, None, None, False, False, "", 0.0)]
+    assert _band_rows(rows, 0.0, 1500.0) == rows[1:]
