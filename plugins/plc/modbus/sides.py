@@ -22,8 +22,8 @@ from plugins.plc.modbus.options import ModbusOptions, parse_options
 from plugins.plc.modbus.server import RegisterServer, blocks
 
 
-class ModbusPlcServer(PlcSide):
-    """A PLC that serves the blocks on ``options.host:port`` (port 0: see ``port``)."""
+class _ModbusPlcSide(PlcSide):
+    """What both Modbus PLC roles share: validated options, the register codec and the poll period."""
 
     def __init__(self, options: ModbusOptions | dict | None = None) -> None:
         opts = parse_options(options)
@@ -31,6 +31,13 @@ class ModbusPlcServer(PlcSide):
         self.options: ModbusOptions = opts
         self.codec = RegisterCodec(opts.word_order)
         self.poll_period_s = opts.poll_period_ms / 1000.0
+
+
+class ModbusPlcServer(_ModbusPlcSide):
+    """A PLC that serves the blocks on ``options.host:port`` (port 0: see ``port``)."""
+
+    def __init__(self, options: ModbusOptions | dict | None = None) -> None:
+        super().__init__(options)
         self._server: RegisterServer | None = None
         self._written = asyncio.Event()
         self.appliance_writes = 0
@@ -98,15 +105,11 @@ class ModbusPlcServer(PlcSide):
         return await self.read_response()
 
 
-class ModbusPlcClient(PlcSide):
+class ModbusPlcClient(_ModbusPlcSide):
     """A PLC that is a Modbus client of the appliance at ``options.host:port``."""
 
     def __init__(self, options: ModbusOptions | dict | None = None) -> None:
-        opts = parse_options(options)
-        super().__init__(opts)
-        self.options: ModbusOptions = opts
-        self.codec = RegisterCodec(opts.word_order)
-        self.poll_period_s = opts.poll_period_ms / 1000.0
+        super().__init__(options)
         self._client: AsyncModbusTcpClient | None = None
         self._last_read = 0.0
 
