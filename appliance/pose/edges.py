@@ -8,7 +8,10 @@ says the face is solid right up to its edge) we find, per row,
    farther, or no depth) outside and pixels on it inside, chosen by a local two-sided
    score so a neighbouring carrier beyond a gap does not pull it;
 2. the colour edge within a few pixels of it: the largest colour step, interpolated to
-   sub-pixel with a parabola (stereo depth edges are fattened; colour edges are not).
+   sub-pixel with a parabola (stereo depth edges are fattened; colour edges are not). Where
+   the face's side lost its depth (a dark face, the stereo shadow), the depth edge lies where
+   the depth starts, inside the face, and the colour step is looked for across that
+   no-depth band too (``_colour_edges_across_dropouts``).
 
 Each row's edge pixel is intersected with the face plane, giving its lateral coordinate
 along the face; a robust mean over the rows is the edge, its scatter the uncertainty.
@@ -67,6 +70,9 @@ class EdgeParams:
     # A row is blind when fewer than this many pixels on the face side of its search window have depth
     # (a dark or shiny face the stereo matcher left empty): it can neither show the edge nor deny it.
     blind_below_px: int = 4
+    # A run of at least this many pixels without depth just outside a depth edge may be the face's own side
+    # that lost its depth, so the colour step is looked for across it (``_colour_edges_across_dropouts``).
+    dropout_min_px: int = 2
 
 
 def tangent(normal_xy: np.ndarray) -> np.ndarray:
@@ -94,8 +100,9 @@ def refine_edges(
     S = int(math.ceil(p.search_mm / max(mm_per_px, 1e-6))) + p.half_window_px
     S = max(S, p.half_window_px + 2)
     U = np.rint(u_pred).astype(np.int64)[:, None] + np.arange(-S, S + 1)[None, :]
-    found, hidden, blind, eb = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
+    found, hidden, blind, eb, dropout = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
     u_col, colour_ok = _colour_edges(frame, U, rows, right, eb, found, p)
+    u_col, colour_ok = _colour_edges_across_dropouts(frame, U, rows, right, eb, found, dropout, u_col, colour_ok, p)
     # the lateral coordinate of every row's depth and colour edge on the face plane, in one go
     u_both = np.concatenate([U[:, 0] + eb - 0.5, u_col])
     v_both = np.concatenate([rows, rows]).astype(np.float64)
@@ -140,10 +147,12 @@ def _predicted_edges(fm: FaceModel, H: list[list[float]], img_h: int, max_rows: 
 
 def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
                  normal_xy: np.ndarray, rho: float, p: EdgeParams, S: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per row: whether a depth edge was found (off the plane outside, on it inside), whether the predicted
     edge is hidden (off the image, or something nearer there), whether the row is blind (``EdgeParams.
-    blind_below_px``), and the boundary index into ``U``'s columns (between columns eb - 1 and eb)."""
+    blind_below_px``), the boundary index into ``U``'s columns (between columns eb - 1 and eb), and how many
+    pixels just outside that boundary, in a row, have no depth (a pixel without depth counts as off the
+    plane, so where the face's side lost its depth the boundary lies that far inside the face at most)."""
     img_w = frame.depth.shape[1]
     n = rows.size
     V = np.broadcast_to(rows[:, None], U.shape)
@@ -174,7 +183,11 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     has_depth = np.where(right[:, None], (in_img & (z > 0))[:, ::-1], in_img & (z > 0))
     blind = ~found & ~hidden & (np.count_nonzero(has_depth[:, S:], axis=1) < p.blind_below_px)
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
-    return found, hidden, blind, eb
+    outside = e[best][:, None] - 1 - np.arange(n_col)[None, :]  # mirrored columns outward of the boundary
+    no_depth = np.where(right[:, None], in_img[:, ::-1], in_img) & ~has_depth
+    run = (outside >= 0) & no_depth[np.arange(n)[:, None], np.clip(outside, 0, n_col - 1)]
+    dropout = np.cumprod(run, axis=1).sum(axis=1)
+    return found, hidden, blind, eb, dropout
 
 
 def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray, eb: np.ndarray,
@@ -203,6 +216,47 @@ def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.n
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.clip(np.where(den < 0, 0.5 * (gm - gp) / den, 0.0), -0.5, 0.5)
     return U[:, 0] + jbest + 0.5 + delta, found & (g0 >= p.min_colour_step)
+
+
+def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
+                                  eb: np.ndarray, found: np.ndarray, dropout: np.ndarray, u_col: np.ndarray,
+                                  colour_ok: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
+    """The colour edges, with those of the rows that had none near their depth edge looked for across the run
+    of pixels without depth just outside it (``EdgeParams.dropout_min_px`` or more) and one pixel beyond.
+
+    A depth edge bordered outside by missing depth is where the depth starts, not where the face ends: the
+    D455 loses depth on a dark, low-texture face, most of all at its sides (the stereo shadow), so on set D
+    near 1 m such edges lay 12-37 mm inside the face while the colour step at the face's true side lay across
+    the band, out of ``_colour_edges``' reach. Only these rows are searched again, with the same strength
+    needed: a row whose colour shows no step there keeps its depth edge."""
+    redo = found & ~colour_ok & (dropout >= p.dropout_min_px)
+    if not redo.any():
+        return u_col, colour_ok
+    img_w = frame.depth.shape[1]
+    n_col = U.shape[1]
+    idx = np.flatnonzero(redo)
+    width = int(dropout[idx].max()) + 2  # candidate boundaries per row: the band and one pixel beyond it
+    k = np.arange(width)[None, :]
+    # boundary j lies between columns j and j + 1; the depth boundary is j = eb - 1, the band lies outward of it
+    j = np.where(right[idx, None], eb[idx, None] - 1 + k, eb[idx, None] - 1 - k)
+    usable = (k <= dropout[idx, None] + 1) & (j >= 1) & (j <= n_col - 3)
+    jc = np.clip(j, 1, n_col - 3)
+    # colour at columns j - 1 .. j + 2 of each candidate: its step and both parabola neighbours
+    ucols = U[idx, :1, None] + jc[:, :, None] + np.arange(-1, 3)[None, None, :]
+    in_w = ((ucols >= 0) & (ucols < img_w)).all(axis=2)
+    col = frame.color[rows[idx, None, None], np.clip(ucols, 0, img_w - 1)].astype(np.int16)
+    steps = np.abs(np.diff(col, axis=2)).sum(axis=3, dtype=np.float64)  # (row, candidate, [j-1, j, j+1])
+    g0 = np.where(usable & in_w, steps[:, :, 1], 0.0)
+    best = np.argmax(g0, axis=1)
+    ar = np.arange(idx.size)
+    gm, gc, gp = steps[ar, best, 0], g0[ar, best], steps[ar, best, 2]
+    den = gm - 2 * gc + gp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.clip(np.where(den < 0, 0.5 * (gm - gp) / den, 0.0), -0.5, 0.5)
+    u_col, colour_ok = u_col.copy(), colour_ok.copy()
+    u_col[idx] = U[idx, 0] + jc[ar, best] + 0.5 + delta
+    colour_ok[idx] = gc >= p.min_colour_step
+    return u_col, colour_ok
 
 
 def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], blind_l: list[bool],
