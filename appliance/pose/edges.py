@@ -41,6 +41,7 @@ class EdgeFit:
     hidden_rows: int = 0  # rows whose predicted edge lies outside the image or behind something nearer
     side_view_mm: float = 0.0  # how far beyond it the carrier's side is in view (``with_side_in_view``), mm
     blind_rows: int = 0  # rows with (almost) no depth on the face side of the edge: no evidence either way
+    band_rows: int = 0  # of the colour rows used, those whose step lay across a no-depth band outside the depth edge
 
     @property
     def share(self) -> float:
@@ -102,7 +103,8 @@ def refine_edges(
     U = np.rint(u_pred).astype(np.int64)[:, None] + np.arange(-S, S + 1)[None, :]
     found, hidden, blind, eb, dropout = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
     u_col, colour_ok = _colour_edges(frame, U, rows, right, eb, found, p)
-    u_col, colour_ok = _colour_edges_across_dropouts(frame, U, rows, right, eb, found, dropout, u_col, colour_ok, p)
+    u_col, colour_ok, band = _colour_edges_across_dropouts(frame, U, rows, right, eb, found, dropout, u_col,
+                                                           colour_ok, p)
     # the lateral coordinate of every row's depth and colour edge on the face plane, in one go
     u_both = np.concatenate([U[:, 0] + eb - 0.5, u_col])
     v_both = np.concatenate([rows, rows]).astype(np.float64)
@@ -110,8 +112,8 @@ def refine_edges(
     along = tangent(normal_xy)
     s_both = x_both * along[0] + y_both * along[1]
     n = rows.size
-    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), blind.tolist(), s_both[:n].tolist(),
-                       s_both[n:].tolist(), ((0, n_left), (n_left, n)), mm_per_px, p)
+    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), blind.tolist(), band.tolist(),
+                       s_both[:n].tolist(), s_both[n:].tolist(), ((0, n_left), (n_left, n)), mm_per_px, p)
     return sides[0], sides[1]
 
 
@@ -220,7 +222,7 @@ def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.n
 
 def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
                                   eb: np.ndarray, found: np.ndarray, dropout: np.ndarray, u_col: np.ndarray,
-                                  colour_ok: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray]:
+                                  colour_ok: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The colour edges, with those of the rows that had none near their depth edge looked for across the run
     of pixels without depth just outside it (``EdgeParams.dropout_min_px`` or more) and one pixel beyond.
 
@@ -228,10 +230,11 @@ def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndar
     D455 loses depth on a dark, low-texture face, most of all at its sides (the stereo shadow), so on set D
     near 1 m such edges lay 12-37 mm inside the face while the colour step at the face's true side lay across
     the band, out of ``_colour_edges``' reach. Only these rows are searched again, with the same strength
-    needed: a row whose colour shows no step there keeps its depth edge."""
+    needed: a row whose colour shows no step there keeps its depth edge. The third array says which rows'
+    colour edge now lies across such a band (``EdgeFit.band_rows``)."""
     redo = found & ~colour_ok & (dropout >= p.dropout_min_px)
     if not redo.any():
-        return u_col, colour_ok
+        return u_col, colour_ok, redo
     img_w = frame.depth.shape[1]
     n_col = U.shape[1]
     idx = np.flatnonzero(redo)
@@ -256,11 +259,11 @@ def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndar
     u_col, colour_ok = u_col.copy(), colour_ok.copy()
     u_col[idx] = U[idx, 0] + jc[ar, best] + 0.5 + delta
     colour_ok[idx] = gc >= p.min_colour_step
-    return u_col, colour_ok
+    return u_col, colour_ok, redo & colour_ok
 
 
 def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], blind_l: list[bool],
-               s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
+               band_l: list[bool], s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
                p: EdgeParams) -> list[EdgeFit]:
     """One edge per span of rows: from the colour edges where at least half the depth edges have one, else from
     the depth edges. Plain Python lists: at most max_rows values each."""
@@ -281,7 +284,8 @@ def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], 
         use_colour = len(colour_rows) >= 0.5 * len(depth_rows)
         values = [s_col_l[i] for i in colour_rows] if use_colour else [s_depth_l[i] for i in depth_rows]
         fit = _robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden)
-        out.append(replace(fit, blind_rows=n_blind))
+        n_band = sum(1 for i in colour_rows if band_l[i]) if use_colour else 0
+        out.append(replace(fit, blind_rows=n_blind, band_rows=n_band))
     return out
 
 

@@ -27,6 +27,10 @@ MIN_EDGE_ROWS = 3
 MIN_EDGE_ROW_SHARE = 0.4
 # An edge is hidden (outside the image or behind something nearer) in at least this share of its rows.
 HIDDEN_EDGE_ROW_SHARE = 0.5
+# An edge with at least this share of its colour rows placed by a colour step across a no-depth band (``EdgeFit.
+# band_rows``) counts only beside the other edge found: nothing in depth says the band was the face's, so
+# the width between the two (``face_width``, ``edge_agreement``) must confirm it.
+BAND_EDGE_MIN_SHARE = 0.25
 
 
 class PoseFailure(enum.Enum):
@@ -79,11 +83,13 @@ class EdgeEvidence:
 
     @property
     def left_found(self) -> bool:
-        return edge_found_beside(self.left, self.right)
+        return edge_found_beside(self.left, self.right) and (
+            not edge_across_band(self.left) or edge_found_beside(self.right, self.left))
 
     @property
     def right_found(self) -> bool:
-        return edge_found_beside(self.right, self.left)
+        return edge_found_beside(self.right, self.left) and (
+            not edge_across_band(self.right) or edge_found_beside(self.left, self.right))
 
     @property
     def found(self) -> tuple[EdgeFit, ...]:
@@ -164,6 +170,12 @@ def edge_found_beside(e: EdgeFit | None, other: EdgeFit | None) -> bool:
         return True
     return edge_confirmed(other) and e is not None and e.rows >= MIN_EDGE_ROWS \
         and e.telling_share >= MIN_EDGE_ROW_SHARE
+
+
+def edge_across_band(e: EdgeFit | None) -> bool:
+    """An edge placed in part where the depth showed none (``BAND_EDGE_MIN_SHARE`` of its colour rows or more):
+    it never stands alone."""
+    return e is not None and e.band_rows > 0 and e.band_rows >= BAND_EDGE_MIN_SHARE * e.colour_rows
 
 
 def edge_hidden(e: EdgeFit | None) -> bool:

@@ -1,6 +1,7 @@
 """A dark face whose side lost its depth (the D455 on a dark, low-texture face; the stereo shadow): the depth
 edge lies where the depth starts, inside the face, so the side edge is placed by the colour step across the
-no-depth band; where the colour shows no step there, the edge is not moved and the pose is refused."""
+no-depth band; where the colour shows no step there, the edge is not moved and the pose is refused. Such an
+edge counts only beside the other edge, whose width to it is checked."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from scene import CALIBRATED, Placed, Scene, landmarks_of, render
 
 from appliance.domain import DetectionRequest, Pose, ResultCode
 from appliance.pipeline import Pipeline
+from appliance.pose.edges import EdgeFit
+from appliance.pose.evidence import EdgeEvidence, edge_across_band, edge_confirmed
 from appliance.pose.oracle import OracleLandmarkDetector
 
 POSE = Pose(1500.0, 0.0, 0.0)
@@ -54,6 +57,7 @@ def test_a_depth_edge_bordered_by_missing_depth_takes_the_colour_step_across_the
     tr, euro = run()
     left, right = tr.estimate.edges.left, tr.estimate.edges.right
     assert left.colour_rows >= 0.5 * left.rows          # the edge comes from colour, not from where depth starts
+    assert edge_across_band(left) and tr.estimate.edges.found == (left, right)
     assert abs((left.s_mm - right.s_mm) - euro.face.width_mm) <= 4.0   # not ~23 mm narrow
     assert tr.result.code is ResultCode.OK, tr.result.detail
     assert abs(tr.result.pose.offset_mm - POSE.offset_mm) <= 2.0
@@ -63,3 +67,14 @@ def test_without_a_colour_step_across_the_band_the_edge_stays_and_the_pose_is_re
     tr, _euro = run(band_colour=(62, 71, 80))   # the wall's colour
     assert tr.result.code is not ResultCode.OK
     assert {"face_width", "edge_agreement"} & set(tr.result.failed_checks)
+
+
+def test_an_edge_placed_across_a_no_depth_band_never_stands_alone():
+    across = EdgeFit(400.0, 1.0, 20, 24, 20, band_rows=6)
+    strong = EdgeFit(-400.0, 1.0, 20, 24, 20)
+    hidden = EdgeFit(float("nan"), float("inf"), 0, 24, 0, 24)
+    assert edge_confirmed(across) and edge_across_band(across)
+    assert EdgeEvidence(across, strong).found == (across, strong)    # the width between them is checked
+    assert EdgeEvidence(across, hidden).found == ()                  # alone it would place the face
+    assert EdgeEvidence(replace(across, band_rows=4), hidden).found == (replace(across, band_rows=4),)
+    assert EdgeEvidence(across, replace(strong, band_rows=20)).found == (across, replace(strong, band_rows=20))
