@@ -165,7 +165,8 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     on = in_img & (z > 0) & (np.abs(z - zp) < p.on_plane_mm)
     # right edge: the outside lies at larger u; mirror its rows so the outside is always at small index
     on = np.where(right[:, None], on[:, ::-1], on)
-    off = np.where(right[:, None], in_img[:, ::-1], in_img) & ~on
+    in_img_m = np.where(right[:, None], in_img[:, ::-1], in_img)
+    off = in_img_m & ~on
     L = p.half_window_px
     n_col = U.shape[1]
     c_on = np.zeros((n, n_col + 1))
@@ -182,13 +183,14 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     mid = slice(S - 2, S + 3)
     nearer = (z[:, mid] > 0) & (z[:, mid] < zp[:, mid] - p.on_plane_mm)
     hidden = ~in_img[:, S] | (np.count_nonzero(nearer, axis=1) >= 3)
-    has_depth = np.where(right[:, None], (in_img & (z > 0))[:, ::-1], in_img & (z > 0))
+    has_depth = np.where(right[:, None], (z > 0)[:, ::-1], z > 0) & in_img_m
     blind = ~found & ~hidden & (np.count_nonzero(has_depth[:, S:], axis=1) < p.blind_below_px)
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
-    outside = e[best][:, None] - 1 - np.arange(n_col)[None, :]  # mirrored columns outward of the boundary
-    no_depth = np.where(right[:, None], in_img[:, ::-1], in_img) & ~has_depth
-    run = (outside >= 0) & no_depth[np.arange(n)[:, None], np.clip(outside, 0, n_col - 1)]
-    dropout = np.cumprod(run, axis=1).sum(axis=1)
+    # the no-depth run ending at the boundary's outer column: back to the last column with depth (or off the image)
+    cols = np.arange(n_col)
+    last_depth = np.maximum.accumulate(np.where(has_depth | ~in_img_m, cols[None, :], -1), axis=1)
+    outer = e[best] - 1
+    dropout = outer - last_depth[np.arange(n), outer]
     return found, hidden, blind, eb, dropout
 
 
@@ -238,26 +240,28 @@ def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndar
     img_w = frame.depth.shape[1]
     n_col = U.shape[1]
     idx = np.flatnonzero(redo)
-    width = int(dropout[idx].max()) + 2  # candidate boundaries per row: the band and one pixel beyond it
-    k = np.arange(width)[None, :]
-    # boundary j lies between columns j and j + 1; the depth boundary is j = eb - 1, the band lies outward of it
-    j = np.where(right[idx, None], eb[idx, None] - 1 + k, eb[idx, None] - 1 - k)
-    usable = (k <= dropout[idx, None] + 1) & (j >= 1) & (j <= n_col - 3)
-    jc = np.clip(j, 1, n_col - 3)
-    # colour at columns j - 1 .. j + 2 of each candidate: its step and both parabola neighbours
-    ucols = U[idx, :1, None] + jc[:, :, None] + np.arange(-1, 3)[None, None, :]
-    in_w = ((ucols >= 0) & (ucols < img_w)).all(axis=2)
-    col = frame.color[rows[idx, None, None], np.clip(ucols, 0, img_w - 1)].astype(np.int16)
-    steps = np.abs(np.diff(col, axis=2)).sum(axis=3, dtype=np.float64)  # (row, candidate, [j-1, j, j+1])
-    g0 = np.where(usable & in_w, steps[:, :, 1], 0.0)
-    best = np.argmax(g0, axis=1)
+    reach = dropout[idx] + 1  # candidate boundaries: the depth boundary (eb - 1) and `reach` more outward of it
+    # boundary j lies between columns j and j + 1; per row one strip of colours, from column lo - 1 to the last
+    # candidate's parabola neighbour
+    lo = np.where(right[idx], eb[idx] - 1, eb[idx] - 1 - reach)
+    width = int(reach.max()) + 1
+    k = np.arange(width + 3)[None, :]
+    ucol = U[idx, :1] + lo[:, None] - 1 + k
+    in_w = (ucol >= 0) & (ucol < img_w)
+    col = frame.color[rows[idx, None], np.clip(ucol, 0, img_w - 1)].astype(np.int16)
+    step = np.abs(np.diff(col, axis=1)).sum(axis=2, dtype=np.float64)  # step[:, i]: boundary lo - 1 + i
+    step[~(in_w[:, 1:] & in_w[:, :-1])] = 0.0
+    j = lo[:, None] + k[:, :width]  # candidates: step[:, 1 .. width]
+    usable = (k[:, :width] <= reach[:, None]) & (j >= 1) & (j <= n_col - 3)
+    g = np.where(usable, step[:, 1:width + 1], 0.0)
+    best = np.argmax(g, axis=1)
     ar = np.arange(idx.size)
-    gm, gc, gp = steps[ar, best, 0], g0[ar, best], steps[ar, best, 2]
+    gm, gc, gp = step[ar, best], g[ar, best], step[ar, best + 2]
     den = gm - 2 * gc + gp
     with np.errstate(divide="ignore", invalid="ignore"):
         delta = np.clip(np.where(den < 0, 0.5 * (gm - gp) / den, 0.0), -0.5, 0.5)
     u_col, colour_ok = u_col.copy(), colour_ok.copy()
-    u_col[idx] = U[idx, 0] + jc[ar, best] + 0.5 + delta
+    u_col[idx] = U[idx, 0] + lo + best + 0.5 + delta
     colour_ok[idx] = gc >= p.min_colour_step
     return u_col, colour_ok, redo & colour_ok
 
