@@ -267,8 +267,8 @@ def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndar
 
 
 def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], blind_l: list[bool],
-               band_l: list[bool], s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
-               p: EdgeParams) -> list[EdgeFit]:
+               band_l: list[bool], s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...],
+               mm_per_px: float, p: EdgeParams) -> list[EdgeFit]:
     """One edge per span of rows: from the colour edges where at least half the depth edges have one, else from
     the depth edges. Plain Python lists: at most max_rows values each."""
     out = []
