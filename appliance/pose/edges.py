@@ -8,7 +8,10 @@ says the face is solid right up to its edge) we find, per row,
    farther, or no depth) outside and pixels on it inside, chosen by a local two-sided
    score so a neighbouring carrier beyond a gap does not pull it;
 2. the colour edge within a few pixels of it: the largest colour step, interpolated to
-   sub-pixel with a parabola (stereo depth edges are fattened; colour edges are not).
+   sub-pixel with a parabola (stereo depth edges are fattened; colour edges are not). Where
+   the face's side lost its depth (a dark face, the stereo shadow), the depth edge lies where
+   the depth starts, inside the face, and the colour step is looked for across that
+   no-depth band too (``_colour_edges_across_dropouts``).
 
 Each row's edge pixel is intersected with the face plane, giving its lateral coordinate
 along the face; a robust mean over the rows is the edge, its scatter the uncertainty.
@@ -38,6 +41,7 @@ class EdgeFit:
     hidden_rows: int = 0  # rows whose predicted edge lies outside the image or behind something nearer
     side_view_mm: float = 0.0  # how far beyond it the carrier's side is in view (``with_side_in_view``), mm
     blind_rows: int = 0  # rows with (almost) no depth on the face side of the edge: no evidence either way
+    band_rows: int = 0  # of the colour rows used, those whose step lay across a no-depth band outside the depth edge
 
     @property
     def share(self) -> float:
@@ -67,6 +71,9 @@ class EdgeParams:
     # A row is blind when fewer than this many pixels on the face side of its search window have depth
     # (a dark or shiny face the stereo matcher left empty): it can neither show the edge nor deny it.
     blind_below_px: int = 4
+    # A run of at least this many pixels without depth just outside a depth edge may be the face's own side
+    # that lost its depth, so the colour step is looked for across it (``_colour_edges_across_dropouts``).
+    dropout_min_px: int = 2
 
 
 def tangent(normal_xy: np.ndarray) -> np.ndarray:
@@ -94,8 +101,10 @@ def refine_edges(
     S = int(math.ceil(p.search_mm / max(mm_per_px, 1e-6))) + p.half_window_px
     S = max(S, p.half_window_px + 2)
     U = np.rint(u_pred).astype(np.int64)[:, None] + np.arange(-S, S + 1)[None, :]
-    found, hidden, blind, eb = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
+    found, hidden, blind, eb, dropout = _depth_edges(frame, view, U, rows, right, normal_xy, rho, p, S)
     u_col, colour_ok = _colour_edges(frame, U, rows, right, eb, found, p)
+    u_col, colour_ok, band = _colour_edges_across_dropouts(frame, U, rows, right, eb, found, dropout, u_col,
+                                                           colour_ok, p)
     # the lateral coordinate of every row's depth and colour edge on the face plane, in one go
     u_both = np.concatenate([U[:, 0] + eb - 0.5, u_col])
     v_both = np.concatenate([rows, rows]).astype(np.float64)
@@ -103,8 +112,8 @@ def refine_edges(
     along = tangent(normal_xy)
     s_both = x_both * along[0] + y_both * along[1]
     n = rows.size
-    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), blind.tolist(), s_both[:n].tolist(),
-                       s_both[n:].tolist(), ((0, n_left), (n_left, n)), mm_per_px, p)
+    sides = _side_fits(found.tolist(), colour_ok.tolist(), hidden.tolist(), blind.tolist(), band.tolist(),
+                       s_both[:n].tolist(), s_both[n:].tolist(), ((0, n_left), (n_left, n)), mm_per_px, p)
     return sides[0], sides[1]
 
 
@@ -140,10 +149,12 @@ def _predicted_edges(fm: FaceModel, H: list[list[float]], img_h: int, max_rows: 
 
 def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
                  normal_xy: np.ndarray, rho: float, p: EdgeParams, S: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per row: whether a depth edge was found (off the plane outside, on it inside), whether the predicted
     edge is hidden (off the image, or something nearer there), whether the row is blind (``EdgeParams.
-    blind_below_px``), and the boundary index into ``U``'s columns (between columns eb - 1 and eb)."""
+    blind_below_px``), the boundary index into ``U``'s columns (between columns eb - 1 and eb), and how many
+    pixels just outside that boundary, in a row, have no depth (a pixel without depth counts as off the
+    plane, so where the face's side lost its depth the boundary lies that far inside the face at most)."""
     img_w = frame.depth.shape[1]
     n = rows.size
     V = np.broadcast_to(rows[:, None], U.shape)
@@ -154,7 +165,8 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     on = in_img & (z > 0) & (np.abs(z - zp) < p.on_plane_mm)
     # right edge: the outside lies at larger u; mirror its rows so the outside is always at small index
     on = np.where(right[:, None], on[:, ::-1], on)
-    off = np.where(right[:, None], in_img[:, ::-1], in_img) & ~on
+    in_img_m = np.where(right[:, None], in_img[:, ::-1], in_img)
+    off = in_img_m & ~on
     L = p.half_window_px
     n_col = U.shape[1]
     c_on = np.zeros((n, n_col + 1))
@@ -171,10 +183,15 @@ def _depth_edges(frame: RGBDFrame, view: ViewGeometry, U: np.ndarray, rows: np.n
     mid = slice(S - 2, S + 3)
     nearer = (z[:, mid] > 0) & (z[:, mid] < zp[:, mid] - p.on_plane_mm)
     hidden = ~in_img[:, S] | (np.count_nonzero(nearer, axis=1) >= 3)
-    has_depth = np.where(right[:, None], (in_img & (z > 0))[:, ::-1], in_img & (z > 0))
+    has_depth = np.where(right[:, None], (z > 0)[:, ::-1], z > 0) & in_img_m
     blind = ~found & ~hidden & (np.count_nonzero(has_depth[:, S:], axis=1) < p.blind_below_px)
     eb = np.where(right, n_col - e[best], e[best])  # unmirrored boundary index (between columns eb-1 and eb)
-    return found, hidden, blind, eb
+    # the no-depth run ending at the boundary's outer column: back to the last column with depth (or off the image)
+    cols = np.arange(n_col)
+    last_depth = np.maximum.accumulate(np.where(has_depth | ~in_img_m, cols[None, :], -1), axis=1)
+    outer = e[best] - 1
+    dropout = outer - last_depth[np.arange(n), outer]
+    return found, hidden, blind, eb, dropout
 
 
 def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray, eb: np.ndarray,
@@ -205,9 +222,53 @@ def _colour_edges(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.n
     return U[:, 0] + jbest + 0.5 + delta, found & (g0 >= p.min_colour_step)
 
 
+def _colour_edges_across_dropouts(frame: RGBDFrame, U: np.ndarray, rows: np.ndarray, right: np.ndarray,
+                                  eb: np.ndarray, found: np.ndarray, dropout: np.ndarray, u_col: np.ndarray,
+                                  colour_ok: np.ndarray, p: EdgeParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The colour edges, with those of the rows that had none near their depth edge looked for across the run
+    of pixels without depth just outside it (``EdgeParams.dropout_min_px`` or more) and one pixel beyond.
+
+    A depth edge bordered outside by missing depth is where the depth starts, not where the face ends: the
+    D455 loses depth on a dark, low-texture face, most of all at its sides (the stereo shadow), so on set D
+    near 1 m such edges lay 12-37 mm inside the face while the colour step at the face's true side lay across
+    the band, out of ``_colour_edges``' reach. Only these rows are searched again, with the same strength
+    needed: a row whose colour shows no step there keeps its depth edge. The third array says which rows'
+    colour edge now lies across such a band (``EdgeFit.band_rows``)."""
+    redo = found & ~colour_ok & (dropout >= p.dropout_min_px)
+    if not redo.any():
+        return u_col, colour_ok, redo
+    img_w = frame.depth.shape[1]
+    n_col = U.shape[1]
+    idx = np.flatnonzero(redo)
+    reach = dropout[idx] + 1  # candidate boundaries: the depth boundary (eb - 1) and `reach` more outward of it
+    # boundary j lies between columns j and j + 1; per row one strip of colours, from column lo - 1 to the last
+    # candidate's parabola neighbour
+    lo = np.where(right[idx], eb[idx] - 1, eb[idx] - 1 - reach)
+    width = int(reach.max()) + 1
+    k = np.arange(width + 3)[None, :]
+    ucol = U[idx, :1] + lo[:, None] - 1 + k
+    in_w = (ucol >= 0) & (ucol < img_w)
+    col = frame.color[rows[idx, None], np.clip(ucol, 0, img_w - 1)].astype(np.int16)
+    step = np.abs(np.diff(col, axis=1)).sum(axis=2, dtype=np.float64)  # step[:, i]: boundary lo - 1 + i
+    step[~(in_w[:, 1:] & in_w[:, :-1])] = 0.0
+    j = lo[:, None] + k[:, :width]  # candidates: step[:, 1 .. width]
+    usable = (k[:, :width] <= reach[:, None]) & (j >= 1) & (j <= n_col - 3)
+    g = np.where(usable, step[:, 1:width + 1], 0.0)
+    best = np.argmax(g, axis=1)
+    ar = np.arange(idx.size)
+    gm, gc, gp = step[ar, best], g[ar, best], step[ar, best + 2]
+    den = gm - 2 * gc + gp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.clip(np.where(den < 0, 0.5 * (gm - gp) / den, 0.0), -0.5, 0.5)
+    u_col, colour_ok = u_col.copy(), colour_ok.copy()
+    u_col[idx] = U[idx, 0] + lo + best + 0.5 + delta
+    colour_ok[idx] = gc >= p.min_colour_step
+    return u_col, colour_ok, redo & colour_ok
+
+
 def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], blind_l: list[bool],
-               s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...], mm_per_px: float,
-               p: EdgeParams) -> list[EdgeFit]:
+               band_l: list[bool], s_depth_l: list[float], s_col_l: list[float], spans: tuple[tuple[int, int], ...],
+               mm_per_px: float, p: EdgeParams) -> list[EdgeFit]:
     """One edge per span of rows: from the colour edges where at least half the depth edges have one, else from
     the depth edges. Plain Python lists: at most max_rows values each."""
     out = []
@@ -227,7 +288,8 @@ def _side_fits(found_l: list[bool], colour_l: list[bool], hidden_l: list[bool], 
         use_colour = len(colour_rows) >= 0.5 * len(depth_rows)
         values = [s_col_l[i] for i in colour_rows] if use_colour else [s_depth_l[i] for i in depth_rows]
         fit = _robust_edge(values, mm_per_px, p, searched, len(colour_rows) if use_colour else 0, n_hidden)
-        out.append(replace(fit, blind_rows=n_blind))
+        n_band = sum(1 for i in colour_rows if band_l[i]) if use_colour else 0
+        out.append(replace(fit, blind_rows=n_blind, band_rows=n_band))
     return out
 
 
