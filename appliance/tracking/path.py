@@ -15,18 +15,20 @@ import numpy as np
 
 from appliance.domain import DetectionRequest, Pose, RGBDFrame
 from appliance.geometry import RigidTransform
-from appliance.pose.checks import plane_multiplier, yaw_multiplier
+from appliance.pose.checks import inlier_band_widening, plane_multiplier, yaw_multiplier
 from appliance.tracking.tracker import ApproachTracker, Fused
 
 
 def tail_factors(evidence: Any, sigmas: float) -> Pose | None:
     """How much wider than ``sigmas`` one-sigmas the frame's own depth and yaw checks take the random part
-    of its sigma (Student-t tails of a plane resting on few noise clusters); None without a plane fit."""
+    of its sigma (Student-t tails of a plane resting on few noise clusters, and the noise its inlier band cut
+    off); None without a plane fit."""
     plane = getattr(evidence, "plane", None)
     fit = getattr(plane, "fit", None)
     if fit is None:
         return None
-    return Pose(plane_multiplier(fit, sigmas) / sigmas, 1.0, yaw_multiplier(fit, sigmas) / sigmas)
+    band = inlier_band_widening(plane)
+    return Pose(band * plane_multiplier(fit, sigmas) / sigmas, 1.0, band * yaw_multiplier(fit, sigmas) / sigmas)
 
 
 def trace_tails(pipeline: Any, trace: Any) -> Pose | None:

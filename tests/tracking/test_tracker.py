@@ -310,10 +310,14 @@ def test_a_frames_student_t_tails_widen_its_weight_as_its_own_check_does(catalog
     from appliance.tracking.path import tail_factors
 
     fit = SimpleNamespace(n_clusters=12, slope_dof=4)
-    tails = tail_factors(SimpleNamespace(plane=SimpleNamespace(fit=fit)), 3.0)
+    tails = tail_factors(SimpleNamespace(plane=SimpleNamespace(fit=fit, visible_inlier_share=1.0)), 3.0)
     assert tails.yaw_deg == pytest.approx(yaw_multiplier(fit, 3.0) / 3.0) and tails.yaw_deg > 1.2
     assert tails.depth_mm >= 1.0 and tails.offset_mm == 1.0
     assert tail_factors(SimpleNamespace(plane=None), 3.0) is None
+    # a face with a fifth of its points outside the inlier band: the check widens by 1.51, so does the weight
+    cut = tail_factors(SimpleNamespace(plane=SimpleNamespace(fit=fit, visible_inlier_share=0.8)), 3.0)
+    assert cut.yaw_deg == pytest.approx(tails.yaw_deg * 1.51, rel=0.01)
+    assert cut.depth_mm == pytest.approx(tails.depth_mm * 1.51, rel=0.01)
 
     code = catalogue.by_name("euro_pallet").code
     truth = Pose(2200.0, 0.0, 2.0)
