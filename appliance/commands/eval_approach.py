@@ -257,6 +257,11 @@ def _band_rows(rows: list[FrameRow], lo: float, hi: float) -> list[FrameRow]:
     return [r for r in rows if lo <= r.depth_mm < hi and r.in_envelope]
 
 
+def _rows_in_from(rows: list[FrameRow], depth_mm: float) -> list[FrameRow]:
+    """The frames that count for availability from ``depth_mm`` in (as ``_band_rows``)."""
+    return [r for r in rows if r.depth_mm <= depth_mm and r.in_envelope]
+
+
 def _mean_abs(errors: list[Pose]) -> str:
     if not errors:
         return "     -      -     -"
@@ -307,8 +312,8 @@ def _summary(approaches: list[Approach]) -> None:
     outside = sum(not r.in_envelope for r in rows)
     if outside:
         print(f"  ({outside} frames whose carrier lay outside the envelope around the expected pose are left out)")
-    far = _band_rows(rows, 0.0, FAR_MM + 1e-9)
-    near = _band_rows(rows, 0.0, NEAR_MM + 1e-9)
+    far = _rows_in_from(rows, FAR_MM)
+    near = _rows_in_from(rows, NEAR_MM)
     print(f"  from {FAR_MM / 1000:.1f} m in: {_share(far, lambda r: r.fused.valid)} % / "
           f"{_share(far, lambda r: r.single.valid)} %   (target >= 95 %)")
     print(f"  from {NEAR_MM / 1000:.1f} m in: {_share(near, lambda r: r.fused.valid)} % / "
@@ -316,7 +321,7 @@ def _summary(approaches: list[Approach]) -> None:
           f"{sum(not r.fused.valid for r in near)}")
     for name in sorted({a.carrier_type for a in approaches if a.carrier_type}):
         mine = [r for a in approaches if a.carrier_type == name for r in a.rows]
-        f, n = _band_rows(mine, 0.0, FAR_MM + 1e-9), _band_rows(mine, 0.0, NEAR_MM + 1e-9)
+        f, n = _rows_in_from(mine, FAR_MM), _rows_in_from(mine, NEAR_MM)
         print(f"  {name:18} from {FAR_MM / 1000:.1f} m in {_share(f, lambda r: r.fused.valid)} % / "
               f"{_share(f, lambda r: r.single.valid)} %, from {NEAR_MM / 1000:.1f} m in "
               f"{_share(n, lambda r: r.fused.valid)} % / {_share(n, lambda r: r.single.valid)} % "
